@@ -238,3 +238,35 @@ def test_perturbation_pushes_and_then_ends(beam):
     assert not beam.data.xfrc_applied.any()
     with pytest.raises(ValueError, match="body: no body named 'seg99'"):
         beam.perturb("seg99", force=[0, 0, 1])
+
+
+def _subnormal(a: np.ndarray) -> int:
+    a = np.abs(np.asarray(a, dtype=float).ravel())
+    return int(np.count_nonzero((a > 0) & (a < np.finfo(float).tiny)))
+
+
+@pytest.mark.parametrize("name", ["beam", "ultrasound"])
+def test_a_resting_robot_never_decays_into_subnormal_numbers(name):
+    """The ultrasound arm's servoed-to-zero joints decay geometrically; without the flush
+    their positions and velocities are subnormal after ~12 s of sim time (and every
+    period costs six times as much).  30 s of rest must leave none anywhere."""
+    scene = make_scene(name)
+    for _ in range(round(30.0 / scene.control_period)):
+        scene.step()
+    d = scene.data
+    for field in (
+        "qpos",
+        "qvel",
+        "qacc",
+        "qacc_warmstart",
+        "qfrc_actuator",
+        "efc_force",
+        "cdof",
+        "cacc",
+        "actuator_force",
+        "actuator_velocity",
+        "sensordata",
+    ):
+        assert _subnormal(getattr(d, field)) == 0, field
+    # ... and the flush only ever zeroes what is physically nothing.
+    assert np.all((d.qpos == 0) | (np.abs(d.qpos) > 1e-90))

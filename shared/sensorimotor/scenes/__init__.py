@@ -250,17 +250,30 @@ class Scene:
         y = np.clip(x, lo, hi)
         return y, bool(np.any(y != x))
 
+    #: State entries smaller than this are flushed to exactly 0 after each control period.
+    #: A joint that a position servo holds at exactly 0 with nothing else acting on it
+    #: (the ultrasound arm's x, y, yaw, pitch and roll) decays towards 0 geometrically,
+    #: and after ~12 s of sim time its position and velocity are subnormal numbers:
+    #: subnormal arithmetic is slow on x86, and each control period cost 6x as much
+    #: (175 us to 1.09 ms).  1e-100 m or rad is physically 0; products of up to three
+    #: such numbers stay normal (the smallest normal double is 2.2e-308), and a value
+    #: decays by far less than 1e-100 within one period.
+    FLUSH_BELOW = 1e-100
+
     def step(self) -> None:
         """Advance one control period."""
+        d = self.data
         for _ in range(self.substeps):
             if self._perturbation is not None:
                 body, wrench, until = self._perturbation
-                if self.data.time >= until:
-                    self.data.xfrc_applied[body] = 0.0
+                if d.time >= until:
+                    d.xfrc_applied[body] = 0.0
                     self._perturbation = None
                 else:
-                    self.data.xfrc_applied[body] = wrench
-            mujoco.mj_step(self.model, self.data)
+                    d.xfrc_applied[body] = wrench
+            mujoco.mj_step(self.model, d)
+        for a in (d.qpos, d.qvel, d.qacc_warmstart, d.act):
+            a[np.abs(a) < self.FLUSH_BELOW] = 0.0
 
     def perturb(
         self, body: str, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0), duration: float = 0.1
