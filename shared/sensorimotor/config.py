@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import tomllib
 import types
 import typing
@@ -25,6 +26,11 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 ENV_PREFIX = "SENSORIMOTOR_"
+
+
+#: A Zenoh endpoint: ``<protocol>/<address>``, e.g. tcp/127.0.0.1:7447 or
+#: unixsock-stream//run/zenoh.sock (optionally with #config after it).
+_ENDPOINT = re.compile(r"[a-z][a-z0-9-]*/\S+")
 
 
 @dataclasses.dataclass
@@ -56,6 +62,18 @@ class BusSettings:
     watchdog: float = 30.0
 
     def __post_init__(self):
+        for name in ("connect", "listen"):
+            value = getattr(self, name)
+            if isinstance(value, str):  # as config.load does: one endpoint is a list of one
+                value = [value]
+                setattr(self, name, value)
+            if not isinstance(value, list | tuple) or not all(
+                isinstance(e, str) and _ENDPOINT.fullmatch(e) for e in value
+            ):
+                raise ValueError(
+                    f"bus.{name}: expected a list of endpoints like "
+                    f"'tcp/127.0.0.1:7447', got {value!r}"
+                )
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"bus.mode: expected client, peer or router, got {self.mode!r}")
         if not self.robot or "/" in self.robot or any(c in self.robot for c in "*$?#"):

@@ -39,6 +39,8 @@ def test_defaults_file_environment_and_overrides_layer_in_order(tmp_path):
         ("", {}, {"bus.robot": "a/b"}, "bus.robot: expected a plain name"),
         ("rate = [", {}, {}, "config: .* is not valid TOML"),
         ("bus = 3\n", {}, {}, "bus: expected a table of settings"),
+        ("", {}, {"bus.connect": "127.0.0.1:7447"}, "bus.connect: expected a list of endpoints"),
+        ("[bus]\nlisten = [7447]\n", {}, {}, "bus.listen: expected a list of endpoints"),
     ],
 )
 def test_bad_settings_name_the_key(tmp_path, toml, env, overrides, match):
@@ -46,6 +48,14 @@ def test_bad_settings_name_the_key(tmp_path, toml, env, overrides, match):
     f.write_text(toml)
     with pytest.raises(ValueError, match=match):
         config.load(Demo, f, overrides, environ=env)
+
+
+def test_bus_settings_built_directly_check_their_endpoints():
+    # (A bare string once reached Zenoh as a config error, retried for 30 s as if the
+    # router were down.)
+    assert BusSettings(connect="tcp/10.0.0.1:7447").connect == ["tcp/10.0.0.1:7447"]
+    with pytest.raises(ValueError, match="bus.connect: expected a list of endpoints"):
+        BusSettings(connect=["localhost"])
 
 
 def test_missing_config_file_is_named(tmp_path):
