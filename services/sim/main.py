@@ -21,22 +21,16 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import queue
 import sys
 import time
-
-import numpy as np
 
 from sensorimotor import config
 from sensorimotor.bus import RateLimitedLog, StopSignal, open_session
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
-from sensorimotor.messages import (
-    MessageError,
-    decode,
-    encode,
-    parse_request,
-)
+from sensorimotor.messages import Encoder, MessageError, decode, parse_request
 from sensorimotor.scenes import SCENES, make_scene
 from sensorimotor.service import Watchdog, answer
 
@@ -85,11 +79,23 @@ class Sim:
         self.holding = False
         self.watchdog_trips = 0
         self.last_clipped = {"step": False, "workspace": False, "joints": False}
-        self._commands: queue.Queue = queue.Queue()
-        self._queries: queue.Queue = queue.Queue()
+        # SimpleQueue (C, unbounded, no task tracking): the realtime loop looks at both
+        # every period, and empty() is a cheap check where get_nowait() raises.
+        self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._queries: queue.SimpleQueue = queue.SimpleQueue()
         self._reject_log = RateLimitedLog(log)
         self._state_payload = b""
         self._world_payload = b""
+        # What never changes is packed once (see messages.Encoder): this runs every period.
+        sc = self.scene
+        self._encode_state = Encoder(
+            "robot_state",
+            self.source,
+            scene=sc.name,
+            mode=settings.mode,
+            names=list(sc.task_names),
+        )
+        self._encode_world = Encoder("world_state", self.source, scene=sc.name, model=sc.model_hash)
 
     # ----------------------------------------------------------- wiring
     def declare(self):
@@ -117,32 +123,22 @@ class Sim:
         if new:
             self.seq += 1
             x = sc.task()
-            self._state_payload = encode(
-                "robot_state",
+            e = x - sc.x_target
+            self._state_payload = self._encode_state(
                 t=sc.time,
                 seq=self.seq,
-                source=self.source,
-                validate=False,
-                scene=sc.name,
-                mode=self.settings.mode,
-                names=list(sc.task_names),
                 x=x,
                 x_target=sc.x_target,
                 q=sc.joint_positions,
                 clipped=self.last_clipped,
                 holding=self.holding,
-                tracking_error=float(np.sqrt(np.dot(x - sc.x_target, x - sc.x_target))),
+                tracking_error=math.sqrt(e @ e),
                 commands=self.commands,
                 rejected=self.rejected,
             )
-            self._world_payload = encode(
-                "world_state",
-                t=sc.time,
-                seq=self.seq,
-                source=self.source,
-                validate=False,
-                **sc.world_fields(),
-            )
+            world = sc.world_fields()
+            del world["scene"], world["model"]
+            self._world_payload = self._encode_world(t=sc.time, seq=self.seq, **world)
         # World first: a sensor that measures it has its features out when the state lands.
         self._pub_world.put(self._world_payload)
         self._pub_state.put(self._state_payload)
@@ -173,11 +169,8 @@ class Sim:
 
     # ----------------------------------------------------------- queries
     def serve_queries(self) -> None:
-        while True:
-            try:
-                what, query = self._queries.get_nowait()
-            except queue.Empty:
-                return
+        while not self._queries.empty():
+            what, query = self._queries.get_nowait()
             if what == "jacobian":
                 answer(query, self.keys.sim_jacobian, self._jacobian_reply, log)
             else:
@@ -263,11 +256,8 @@ class Sim:
         period = self.scene.control_period / self.settings.speed if self.settings.speed else 0.0
         deadline = time.monotonic()
         while not stop.is_set():
-            while True:
-                try:
-                    self.apply(self._commands.get_nowait())
-                except queue.Empty:
-                    break
+            while not self._commands.empty():
+                self.apply(self._commands.get_nowait())
             if (
                 not self.holding
                 and time.monotonic() - self._last_command > self.settings.command_timeout

@@ -22,7 +22,9 @@ def encode(a, binary: bool = False) -> dict:
     ``binary`` as ``{"shape": [...], "dtype": "<f8", "data": bytes}``."""
     a = np.asarray(a, dtype=float)
     if binary:
-        return {"shape": list(a.shape), "dtype": DTYPE, "data": a.astype(DTYPE).tobytes()}
+        # tobytes() copies in C order already; only a big-endian array needs converting.
+        data = a.tobytes() if a.dtype.str == DTYPE else a.astype(DTYPE).tobytes()
+        return {"shape": list(a.shape), "dtype": DTYPE, "data": data}
     return {"shape": list(a.shape), "data": a.ravel().tolist()}
 
 

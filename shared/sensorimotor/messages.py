@@ -18,6 +18,7 @@ may come as msgpack or JSON: :func:`parse_request` accepts both.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable
@@ -236,6 +237,74 @@ def encode(kind: str, *, t: float, seq: int, source: str, validate: bool = True,
     if validate:
         decode(kind, payload)
     return payload
+
+
+class Encoder:
+    """One producer's encoder of one message kind, for a loop that publishes every period.
+
+    The header (``v``, ``kind``, ``source``) and the fields given as ``fixed`` (those that
+    never change, such as the scene's name or the task coordinates' names) are packed
+    once; each call packs only ``t``, ``seq`` and the fields it is given.  The bytes are
+    the same msgpack map :func:`encode` makes, with its keys in another order, so
+    :func:`decode` cannot tell them apart.  The first message is checked against the
+    schema, as ``encode`` checks every one.
+
+    >>> enc = Encoder("command", "controller")
+    >>> decode("command", enc(t=0.5, seq=3, u=np.zeros(2)))["u"].shape
+    (2,)
+    """
+
+    def __init__(self, kind: str, source: str, **fixed):
+        if kind not in SCHEMAS:
+            raise MessageError(f"kind: unknown message kind {kind!r}")
+        for name in fixed:
+            if name not in SCHEMAS[kind]:
+                raise MessageError(f"{name}: not a field of {kind!r} messages")
+        self.kind = kind
+        self._fixed = frozenset(fixed)
+        pack = msgpack.Packer(use_bin_type=True, default=_default).pack
+        head = {"v": SCHEMA_VERSION, "kind": kind, "source": source, **fixed}
+        self._head = b"".join(pack(k) + pack(v) for k, v in head.items())
+        self._count = len(head)
+        self._pack = msgpack.Packer(use_bin_type=True, default=_default).pack
+        self._keys: dict[str, bytes] = {}
+        self._checked = False
+
+    def __call__(self, *, t: float, seq: int, **fields) -> bytes:
+        if not self._fixed.isdisjoint(fields):  # a second copy of a key would win silently
+            raise MessageError(f"{sorted(self._fixed & fields.keys())[0]}: fixed already")
+        rest = {"t": float(t), "seq": int(seq)}
+        arrays_ = []
+        for name, value in fields.items():
+            if type(value) is np.ndarray and value.ndim == 1 and value.dtype.str == arrays.DTYPE:
+                arrays_ += (self._key(name), _vector_head(value.size), value.tobytes())
+            else:
+                rest[name] = value
+        body = self._pack(rest)
+        # body is a map of its own: swap its header (1 byte below 16 entries, else 3) for
+        # one that counts the packed head and the arrays too.
+        n = self._count + len(rest) + len(arrays_) // 3
+        head = bytes((0x80 | n,)) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+        payload = b"".join((head, self._head, body[1 if len(rest) < 16 else 3 :], *arrays_))
+        if not self._checked:
+            decode(self.kind, payload)
+            self._checked = True
+        return payload
+
+    def _key(self, name: str) -> bytes:
+        key = self._keys.get(name)
+        if key is None:
+            key = self._keys[name] = self._pack(name)
+        return key
+
+
+@functools.lru_cache(maxsize=64)
+def _vector_head(size: int) -> bytes:
+    """The packed form of an encoded float64 vector of ``size``, all but its raw bytes
+    (which go last): what :func:`arrays.encode` gives, packed by msgpack."""
+    return msgpack.packb({"shape": [size], "dtype": arrays.DTYPE, "data": bytes(8 * size)})[
+        : -8 * size or None
+    ]
 
 
 def decode(kind: str, payload: bytes) -> Message:

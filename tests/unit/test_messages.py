@@ -1,0 +1,103 @@
+"""The message schema: encode, decode, and the hot-loop Encoder, against msgpack itself."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from sensorimotor.messages import Encoder, MessageError, decode, encode
+
+STATE = dict(
+    scene="beam",
+    mode="lockstep",
+    names=["px", "py", "pz", "pitch"],
+    clipped={"step": False, "workspace": True, "joints": False},
+    holding=False,
+    tracking_error=0.25,
+    commands=7,
+    rejected=1,
+)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    return a == b
+
+
+def test_arrays_round_trip_bit_exactly():
+    x = np.array([0.1, -2.5e-300, np.pi, 1e300])
+    msg = decode(
+        "robot_state",
+        encode("robot_state", t=1.5, seq=2, source="sim", x=x, x_target=x, q=x[:2], **STATE),
+    )
+    assert msg["x"].tobytes() == x.tobytes() and msg["q"].shape == (2,)
+    assert (msg.t, msg.seq, msg.source) == (1.5, 2, "sim")
+
+
+def test_decode_names_the_bad_field():
+    good = dict(t=0.0, seq=0, source="c")
+    with pytest.raises(MessageError, match="u: missing"):
+        decode("command", encode("command", **good, validate=False))
+    with pytest.raises(MessageError, match="seq: expected an integer >= 0"):
+        decode(
+            "command", encode("command", t=0.0, seq=-1, source="c", u=np.zeros(2), validate=False)
+        )
+    with pytest.raises(MessageError, match="kind: expected 'command'"):
+        decode(
+            "command",
+            encode(
+                "jacobian",
+                **good,
+                method="m",
+                features=[],
+                names=[],
+                jacobian=np.zeros((0, 0)),
+                updates=0,
+            ),
+        )
+    nan = msgpack.packb(
+        {"v": 1, "kind": "command", **good, "u": {"shape": [1], "data": [float("nan")]}}
+    )
+    with pytest.raises(MessageError, match="u: "):
+        decode("command", nan)
+
+
+@pytest.mark.parametrize("size", [0, 1, 4, 31, 32, 5000, 9000])  # bin8, bin16, bin32 data
+def test_encoder_gives_what_encode_gives(size):
+    """Same decoded message, and byte for byte the same map once keys are sorted."""
+    enc = Encoder("robot_state", "sim", scene="beam", mode="lockstep", names=STATE["names"])
+    x = np.linspace(-1.0, 1.0, size)
+    fields = {k: v for k, v in STATE.items() if k not in ("scene", "mode", "names")}
+    fast = enc(t=2.0, seq=9, x=x, x_target=x[::-1], q=x[::2], **fields)
+    slow = encode(
+        "robot_state", t=2.0, seq=9, source="sim", x=x, x_target=x[::-1], q=x[::2], **STATE
+    )
+    a, b = decode("robot_state", fast), decode("robot_state", slow)
+    assert (a.t, a.seq, a.source) == (b.t, b.seq, b.source)
+    assert a.fields.keys() == b.fields.keys()
+    assert all(_same(a[k], b[k]) for k in a.fields)
+    raw_a, raw_b = msgpack.unpackb(fast), msgpack.unpackb(slow)
+    assert raw_a == raw_b  # dicts: key order does not matter, every value does
+
+
+def test_encoder_small_maps_and_the_slow_path_for_other_arrays():
+    enc = Encoder("command", "controller")  # 6 entries: a fixmap
+    u = np.array([1, 2, 3], dtype=">i4")  # not little-endian float64: through encode's path
+    msg = decode("command", enc(t=0.0, seq=1, u=u))
+    np.testing.assert_array_equal(msg["u"], [1.0, 2.0, 3.0])
+    assert msg["u"].dtype == np.float64
+
+
+def test_encoder_checks_its_fields():
+    with pytest.raises(MessageError, match="kind: unknown message kind 'telemetry'"):
+        Encoder("telemetry", "sim")
+    with pytest.raises(MessageError, match="colour: not a field of 'robot_state'"):
+        Encoder("robot_state", "sim", colour="red")
+    enc = Encoder("command", "controller")
+    with pytest.raises(MessageError, match="u: missing"):
+        enc(t=0.0, seq=0)
+    fixed = Encoder("world_state", "sim", scene="beam", model="abc")
+    with pytest.raises(MessageError, match="scene: fixed already"):
+        fixed(
+            t=0.0, seq=0, scene="beam", params={}, qpos=np.zeros(1), qvel=np.zeros(1), sensordata={}
+        )
