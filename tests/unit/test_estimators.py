@@ -227,6 +227,82 @@ def test_filterpy_reference_agrees_with_the_fast_path(filter_features, order):
         assert rel_error(fast.jacobian, A) < 0.05
 
 
+def _unexcited_run(max_variance, steps=2000, q=0.1):
+    """A line map seen through 2 features while the robot only ever moves along x₀."""
+    A = np.array([[1.0, -2.0, 0.5], [0.3, 1.0, 2.0]])
+    est = KalmanBroyden(
+        2,
+        3,
+        process_noise=q,
+        measurement_noise=1e-4,
+        P0=1.0,
+        max_variance=max_variance,
+        gate_probability=1.0,
+        inflate_after=0,
+    )
+    rng = np.random.default_rng(3)
+    x = np.zeros(3)
+    est.observe(np.zeros(3), A @ x)
+    for _ in range(steps):
+        u = np.array([0.05 * rng.normal(), 0.0, 0.0])
+        x += u
+        est.observe(u, A @ x + 1e-2 * rng.normal(size=2))
+    return est, A, x
+
+
+def test_covariance_in_directions_never_excited_stays_bounded():
+    """P += Q every step along x₁ and x₂, which nothing ever observes: without the bound
+    their variance is P0 + 2000 Q = 201; with it, at most max_variance × P0."""
+    free, *_ = _unexcited_run(max_variance=0.0)
+    held, A, x = _unexcited_run(max_variance=10.0)
+    var_free = np.diag(free.covariance(0))[1:]  # [y, a₀, a₁, a₂]: the Jacobian part
+    var_held = np.diag(held.covariance(0))[1:]
+    assert var_free[1:].min() > 190.0
+    assert var_held.max() <= 10.0 + 0.1 + 1e-9  # the bound, then one step's Q
+    assert held.counters["bounded"] > 0 and free.counters["bounded"] == 0
+    # What was excited is learned the same either way.
+    np.testing.assert_allclose(held.jacobian[:, 0], free.jacobian[:, 0], atol=1e-6)
+    np.testing.assert_allclose(held.jacobian[:, 0], A[:, 0], atol=0.1)
+    np.testing.assert_allclose(var_held[0], var_free[0], rtol=1e-6)
+    # The first tiny motion along x₂ then meets noise: the wound-up filter jumps far more.
+    assert np.linalg.eigvalsh(held.covariance(0)).min() > 0
+    u = np.array([0.0, 0.0, 1e-3])
+    y = A @ (x + u) + np.array([1e-2, -1e-2])
+    jump = []
+    for est in (free, held):
+        before = est.jacobian[:, 2].copy()
+        est.observe(u, y)
+        jump.append(np.abs(est.jacobian[:, 2] - before).max())
+    assert jump[1] < jump[0] / 3
+
+
+def test_the_bound_agrees_with_the_filterpy_reference():
+    m, n = 4, 3
+    kwargs = dict(
+        process_noise=0.05,
+        measurement_noise=[1e-2, 1e-2, 4e-2, 4e-2],
+        P0=1.0,
+        max_variance=2.0,
+        order=2,
+        hessian_process_noise=1e-3,
+    )
+    fast, ref = KalmanBroyden(m, n, **kwargs), KalmanBroydenReference(m, n, **kwargs)
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(m, n))
+    x = np.zeros(n)
+    groups = [np.array([0, 1]), np.array([2, 3])]
+    for t in range(300):
+        u = np.array([0.1 * rng.normal(), 0.1 * rng.normal(), 0.0])  # never along x₂
+        x += u
+        rows = groups[t % 2]
+        y = A[rows] @ x + 0.1 * rng.normal(size=2)
+        a, b = fast.observe(u, y, rows=rows), ref.observe(u, y, rows=rows)
+        assert a.status == b.status
+    np.testing.assert_allclose(fast.jacobian, ref.jacobian, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(fast.row_covariance, ref.row_covariance, rtol=1e-6, atol=1e-12)
+    assert fast.counters == ref.counters and fast.counters["bounded"] > 0
+
+
 def test_two_asynchronous_sensors_fuse_into_one_jacobian():
     """Sensor 0 sees rows 0-1 at every step; sensor 1 sees row 2 every 5th step, noisier."""
     A = np.vstack([A_TRUE, [[0.5, 0.5, 2.0]]])
@@ -472,6 +548,7 @@ def test_broyden_skips_tiny_motions_and_carries_them_into_the_next():
             "gate_probability: expected a probability",
         ),
         (lambda: KalmanBroyden(2, 3, inflate_after=-1), "inflate_after: expected an integer >= 0"),
+        (lambda: KalmanBroyden(2, 3, max_variance=-1.0), "max_variance: expected a number >= 0"),
         (lambda: Distributed(np.ones(3), 2), r"centres: expected shape \(k, k\)"),
         (lambda: Distributed(np.eye(2), 2, solver="newton"), "solver: expected one of"),
         (lambda: Distributed(np.eye(2), 2, sigma=0.0), "sigma: expected a number > 0"),

@@ -25,7 +25,7 @@ from sensorimotor import _validate as check
 from sensorimotor import arrays
 
 #: Names of the counters every estimator keeps.
-COUNTERS = ("recorded", "updates", "skipped", "rejected", "inflations")
+COUNTERS = ("recorded", "updates", "skipped", "rejected", "inflations", "bounded")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,18 @@ Rows measured together, with the same noise, therefore keep one shared covarianc
 instead of O((md)³).  :class:`KalmanBroydenReference` runs the same filter with the full
 md state on ``filterpy.kalman.KalmanFilter``; the two agree on the same data.
 
+**Bounded covariance.**  Without excitation along a direction of x, nothing is learned
+there while the random walk adds Q every step, so the variance in that direction grows
+without bound; the first small motion along it then gets a huge gain, and noise moves
+Â.  After each prediction the Jacobian (and Hessian) block Σ_b of a row is therefore
+kept within ``max_variance`` × its prior: in coordinates whitened by the prior's
+standard deviations, W = D⁻¹ Σ_b D⁻¹ = V Λ Vᵀ, and when a variance exceeds the bound,
+
+    T = D V diag(√min(1, β/λ_j)) Vᵀ D⁻¹,    Σ ← T̃ Σ T̃ᵀ,   T̃ = blockdiag(1, T)
+
+a congruence (so Σ stays positive definite, and y's cross-covariance shrinks with its
+block) that caps each eigenvalue of W at β and leaves the well-known directions alone.
+
 **Consistency.**  The normalised innovation squared NIS = Σ_i ν_i² / S_i of a sample is
 χ² with k degrees of freedom while the model fits.  A single spike beyond the
 ``gate_probability`` quantile is an outlier: it is rejected, and counted.  NIS above the
@@ -104,6 +116,9 @@ class KalmanBroyden(Estimator):
         Consecutive high-NIS samples that trigger an inflation; 0 disables it.
     inflate_scale : float
         Inflation adds ``inflate_scale * P0`` to the rows' Jacobian covariance.
+    max_variance : float
+        Bound on each row's Jacobian (and Hessian) covariance, in units of its prior P0
+        (see the module notes); 0 leaves it unbounded.
     """
 
     kind = "kalman"
@@ -125,6 +140,7 @@ class KalmanBroyden(Estimator):
         order: int = 1,
         hessian_process_noise: float = 0.0,
         P0_hessian: float | None = None,
+        max_variance: float = 10.0,
     ):
         super().__init__(m, n)
         self._Qn = check.covariance("process_noise", process_noise, self.n)
@@ -182,6 +198,13 @@ class KalmanBroyden(Estimator):
         self._e0 = np.zeros(self.d)
         self._e0[0] = 1.0
         self._I = np.eye(self.d)
+        self.max_variance = check.scalar("max_variance", max_variance)
+        # The bounded block: every state but y whose prior variance is > 0.
+        prior = np.diag(self._P0).copy()
+        self._bounded = np.flatnonzero(prior > 0)
+        self._bounded = self._bounded[self._bounded >= self._off]
+        self._prior_sd = np.sqrt(prior[self._bounded])
+        self._limit = self.max_variance * prior[self._bounded]
         self._init_filter()
         self._streak: dict[bytes, int] = {}
         self.last_update: Update | None = None
@@ -371,12 +394,30 @@ class KalmanBroyden(Estimator):
             else:
                 # a⁻ = a,  Σ⁻ = Σ + Q
                 C = self._cov[cid] + self._Q
+            bounded = self.bound(C)
+            if bounded is not C:
+                C = bounded
+                self._counters.bump("bounded", rows.size)
             # ν = z − hᵀs⁻,  S = hᵀΣ⁻h + r
             nu[js] = nu_p = z[js] - Xr @ h
             S[js] = float(h @ C @ h) + v
             parts.append([rows, js, Xr, C, nu_p, v, h, cid])
         self._parts = parts
         return nu, S
+
+    def bound(self, C: np.ndarray) -> np.ndarray:
+        """C (d × d, one row's state covariance) with its Jacobian and Hessian block kept
+        within ``max_variance`` × P0 (module notes: T̃ Σ T̃ᵀ); C itself when it is."""
+        b = self._bounded
+        if not self.max_variance or not b.size or (C[b, b] <= self._limit).all():
+            return C
+        sd = self._prior_sd
+        lam, V = np.linalg.eigh(C[np.ix_(b, b)] / np.outer(sd, sd))
+        shrink = np.sqrt(np.minimum(1.0, self.max_variance / np.maximum(lam, 1e-300)))
+        T = self._I.copy()
+        T[np.ix_(b, b)] = (sd[:, None] * (V * shrink) @ V.T) / sd[None, :]
+        C = T @ C @ T.T
+        return 0.5 * (C + C.T)
 
     def _inflate_trial(self, r, D):
         """Add D to the predicted covariances of the trial and recompute S."""
@@ -453,6 +494,7 @@ class KalmanBroyden(Estimator):
             "order": self.order,
             "hessian_process_noise": self.hessian_process_noise,
             "P0_hessian": self.P0_hessian,
+            "max_variance": self.max_variance,
         }
 
 
@@ -510,6 +552,13 @@ class KalmanBroydenReference(KalmanBroyden):
             Q[b, b] = self._Q
             H[j, b] = h
         self._kf.predict(F=F, Q=Q)
+        for i in r.tolist():
+            b = self._block(i)
+            C = self._kf.P[b, b]
+            bounded = self.bound(C)
+            if bounded is not C:
+                self._kf.P[b, b] = bounded
+                self._counters.bump("bounded")
         self._prior = (self._kf.x.copy(), self._kf.P.copy())
         self._trial_args = (z.reshape(-1, 1), np.diag(Rz), H)
         return self._filterpy_update()
