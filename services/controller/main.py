@@ -12,7 +12,9 @@
   query reads it, or sets it when it carries a payload (and answers errors);
 - ``controller/state`` (``?format=json``): target, features, error_norm, status, gains;
 - ``controller/control``: ``{"gain": .., "limit": .., "damping": ..}`` at run time;
-- holds (commands zero) when features or the Jacobian are stale or a feature is lost.
+- holds (commands zero) when features or the Jacobian are stale or a feature is lost;
+  after ``recover_after`` states with a feature lost it goes back to the last pose where
+  every feature was measured (status ``recovering``, see :mod:`sensorimotor.servo`).
 """
 
 from __future__ import annotations
@@ -57,6 +59,9 @@ class ControllerSettings:
     lockstep_wait, realtime_wait : float
         Seconds to wait for features of the latest state before acting with the latest
         there are, in lockstep and in realtime mode.
+    recover_after : int
+        Robot states with a feature lost before the robot goes back to the last pose
+        where every feature was measured (0: hold until it comes back).
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
@@ -69,6 +74,7 @@ class ControllerSettings:
     converged_fraction: float = 0.05
     lockstep_wait: float = 0.5
     realtime_wait: float = 0.02
+    recover_after: int = 10
 
     def __post_init__(self):
         if self.scene not in SCENE_DEFAULTS:
@@ -88,6 +94,7 @@ class ControllerService:
             damping=s.damping,
             stale_after=s.stale_after,
             converged_fraction=s.converged_fraction,
+            recover_after=s.recover_after,
         )
         self.ep = Endpoints(session)
         self.seq = 0
@@ -141,6 +148,10 @@ class ControllerService:
             self._acted_seq = -1  # the sim restarted
         if msg.seq > self._acted_seq:
             self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"])
+            try:
+                self.servo.on_state(msg["x_target"])
+            except ValueError as exc:
+                self._reject("state", exc)
 
     def set_target(self, request: dict[str, Any]) -> dict[str, Any]:
         if "target" not in request:

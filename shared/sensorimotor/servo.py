@@ -15,6 +15,13 @@ Status, as ``controller/state`` reports it:
   error exceeds twice that;
 - ``holding``: a feature the target needs is lost (its sensor said so, or went), or
   there is no usable Jacobian: u = 0;
+- ``recovering``: a feature has been lost (by its sensor's own account, not because the
+  sensor went) for ``recover_after`` robot states in a row: u = x_good − x, back towards
+  the last pose x_good at which every feature was measured (the robot's position
+  interface bounds each step).  Holding still would wait for good: the robot, or a push,
+  moved the features out of the sensor's view (the ultrasound target out of the image
+  slice) and nothing brings them back.  Back at x_good with the feature still lost, it
+  holds.
 - ``stale``: features or Jacobian older than ``stale_after``: u = 0.
 """
 
@@ -59,6 +66,10 @@ class Servo:
         Wall seconds after which features or the Jacobian are stale.
     converged_fraction : float
         ‖e‖ / ‖e₀‖ below which the status is ``converged``.
+    recover_after : int
+        Robot states with a feature lost before going back to the last pose where all
+        were measured (module notes); 0 holds instead.  (With 30% dropout, 10 losses in
+        a row come once in ~170 000 states.)
     """
 
     def __init__(
@@ -70,6 +81,7 @@ class Servo:
         damping: float = 0.0,
         stale_after: float = 1.0,
         converged_fraction: float = 0.05,
+        recover_after: int = 10,
         clock=time.monotonic,
     ):
         if scene not in SCENE_DEFAULTS:
@@ -85,8 +97,19 @@ class Servo:
         self.A_wall: float | None = None
         self.A_method: str | None = None
         self.counts = dict.fromkeys(
-            ("commands", "holds", "rejected_targets", "rejected_jacobians", "errors"), 0
+            ("commands", "holds", "recovering", "rejected_targets", "rejected_jacobians", "errors"),
+            0,
         )
+        if (
+            isinstance(recover_after, bool)
+            or not isinstance(recover_after, int)
+            or recover_after < 0
+        ):
+            raise ValueError(f"recover_after: expected an integer >= 0, got {recover_after!r}")
+        self.recover_after = recover_after
+        self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
+        self.x_good: np.ndarray | None = None  # the last pose with every feature measured
+        self._lost_for = 0
         self.e0_norm: float | None = None
         self.status, self.reason = "holding", "no features yet"
         self.last_u = np.zeros(self.n)
@@ -153,6 +176,13 @@ class Servo:
             raise ValueError(f"jacobian: expected {self.m}×{self.n} finite values")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
 
+    def on_state(self, x) -> None:
+        """The robot's pose (its ``x_target``) at the state the next action answers."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n,) or not np.isfinite(x).all():
+            raise ValueError(f"x: expected {self.n} finite numbers ({', '.join(self.task)})")
+        self.x = x.copy()
+
     def features_seen_since(self, state_seq: int) -> bool:
         """Whether every feature has been measured at or after robot state ``state_seq``."""
         return all(
@@ -187,7 +217,8 @@ class Servo:
             return self._hold(u, "stale", f"features stale: {', '.join(old)}")
         if lost:
             why = "; ".join(f"{n}: {self.latest[n].reason}" for n in lost)
-            return self._hold(u, "holding", f"lost {why}")
+            return self._lost(lost, why)
+        self._lost_for = 0
         if self.A is None:
             return self._hold(u, "holding", "no Jacobian yet")
         if now - self.A_wall > self.stale_after:
@@ -211,7 +242,34 @@ class Servo:
         self.status, self.reason = ("converged" if done else "converging"), None
         self.counts["commands"] += 1
         self.last_u = u
+        if self.x is not None:
+            self.x_good = self.x.copy()  # every feature was measured here
         return u, self.status
+
+    def _lost(self, lost: list[str], why: str):
+        """Hold while a feature is lost; after ``recover_after`` states, go back."""
+        self._lost_for += 1
+        gone = all(self.latest[n].reason == "sensor gone" for n in lost)
+        if (
+            gone  # a sensor being swapped says nothing about the pose: wait for the next
+            or not self.recover_after
+            or self._lost_for < self.recover_after
+            or self.x_good is None
+            or self.x is None
+        ):
+            return self._hold(np.zeros(self.n), "holding", f"lost {why}")
+        back = self.x_good - self.x
+        if not np.any(np.abs(back) > 1e-12):
+            return self._hold(
+                np.zeros(self.n),
+                "holding",
+                f"lost {why}; at the last pose where every feature was measured",
+            )
+        self.status = "recovering"
+        self.reason = f"lost {why}; going back to the last pose where every feature was measured"
+        self.counts["recovering"] += 1
+        self.last_u = back
+        return back, self.status
 
     def _hold(self, u, status, reason):
         self.status, self.reason = status, reason
@@ -236,6 +294,8 @@ class Servo:
             "stale_after": self.stale_after,
             "converged_fraction": self.converged_fraction,
             "u": self.last_u.tolist(),
+            "recover_after": self.recover_after,
+            "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "jacobian_method": self.A_method,
             "jacobian_age": None if self.A_wall is None else now - self.A_wall,
             "inputs": {

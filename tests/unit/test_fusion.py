@@ -242,6 +242,54 @@ def test_holds_on_loss_staleness_and_missing_jacobian():
     assert s.action()[1] == "holding" and "gone" in s.reason
 
 
+def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():
+    s, _ = servo(recover_after=3, limit=None)
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s.on_jacobian(names, task, A_TRUE)
+    good = np.array([0.1, 0.0, 0.2, 0.3])
+    s.on_state(good)
+    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    u, st = s.action()
+    assert st == "converging"
+    # The command (or a push) took the beam out of view: the camera measures nothing.
+    s.on_state(good + np.array([0.01, -0.02, 0.0, 0.04]))
+    s.on_features("cam", 0.05, 2, names, None, reason="beam out of view")
+    assert [s.action()[1] for _ in range(2)] == ["holding", "holding"]
+    u, st = s.action()  # the third state with theta lost
+    assert st == "recovering" and "going back" in s.reason
+    np.testing.assert_allclose(u, [-0.01, 0.02, 0.0, -0.04])
+    # Partway back (the position interface bounds the step): the rest of the way.
+    s.on_state(good + np.array([0.005, -0.01, 0.0, 0.02]))
+    np.testing.assert_allclose(s.action()[0], [-0.005, 0.01, 0.0, -0.02])
+    # Back there and still lost: hold (nothing else to try), and say so.
+    s.on_state(good)
+    u, st = s.action()
+    assert st == "holding" and not u.any() and "at the last pose" in s.reason
+    # Seen again: the law acts, and the count starts over.
+    s.on_features("cam", 0.1, 3, names, np.array([-4.0, -0.2]))
+    assert s.action()[1] == "converging"
+    s.on_features("cam", 0.15, 4, names, None, reason="dropout")
+    assert s.action()[1] == "holding"
+    assert s.counts["recovering"] == 2
+    assert s.report()["last_good_pose"] == good.tolist()
+
+
+def test_a_sensor_that_went_is_waited_for_not_recovered_from():
+    s, _ = servo(recover_after=1)
+    names = ["kappa", "theta"]
+    s.on_jacobian(names, ["px", "py", "pz", "pitch"], A_TRUE)
+    s.on_state(np.zeros(4))
+    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    s.action()
+    s.on_state(np.full(4, 0.01))
+    s.on_sensor_gone("cam")  # swapped out: its replacement is coming
+    assert [s.action()[1] for _ in range(5)] == ["holding"] * 5
+    with pytest.raises(ValueError, match="recover_after: expected an integer >= 0"):
+        servo(recover_after=-1)
+    with pytest.raises(ValueError, match="x: expected 4 finite numbers"):
+        s.on_state([0.0, np.nan, 0.0, 0.0])
+
+
 def test_converged_with_hysteresis():
     s, _ = servo(target=[-6.0, -0.3], converged_fraction=0.05)
     s.on_jacobian(["kappa", "theta"], ["px", "py", "pz", "pitch"], A_TRUE)
