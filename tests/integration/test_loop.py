@@ -105,6 +105,21 @@ def test_ultrasound_reaches_the_default_and_a_json_target(procs):
     assert all(e["sensors"][s]["updates"] > 10 for s in ("camera", "force", "ultrasound"))
     assert e["covariance"]  # the per-group covariance summary
 
+    # An operator's jog along the elevation axis takes the inclusion out of the image
+    # slice (±3 mm): μ is lost, the controller holds, then goes back to the last pose
+    # where every feature was measured, and the loop converges again.
+    jog = np.array([0.0, 0.005, 0.0, 0.0, 0.0, 0.0])
+    procs.client.put(
+        procs.key("robot/command"), encode("command", t=0.0, seq=1, source="test", u=jog)
+    )
+    st = wait_for(
+        lambda: (s := state(procs))["counts"]["recovering"] >= 1 and s,
+        timeout=15,
+        what="the controller to go back",
+    )
+    assert st["last_good_pose"] is not None
+    converged(procs)
+
 
 def test_switching_method_at_run_time_keeps_the_loop_going(procs):
     start_stack(procs, "beam", method="broyden")
