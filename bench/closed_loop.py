@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from sensorimotor.fusion import SCENE_DEFAULTS  # noqa: E402
 from sensorimotor.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, encode  # noqa: E402
-from tests.integration.conftest import Procs  # noqa: E402
+from tests.integration.conftest import Procs, wait_for  # noqa: E402
 
 SENSORS = {"beam": ["camera"], "ultrasound": ["camera", "force", "ultrasound"]}
 METHODS = ("broyden", "gradient", "kalman", "distributed", "combined", "parametric")
@@ -50,16 +50,25 @@ class Stack(Procs):
         return self.client
 
 
-def stack_for(scene, mode, sensors, method="kalman", estimator=True, robot="bench"):
+def stack_for(
+    scene, mode, sensors, method="kalman", estimator=True, robot="bench", controller=True
+):
     s = Stack(robot)
     s.start("sim", "--scene", scene, "--mode", mode)
     for k in sensors:
         s.start(k, "--scene", scene)
     if estimator:
         s.start("estimator", "--scene", scene, "--method", method)
-    s.start("controller", "--scene", scene)
+    if controller:
+        s.start("controller", "--scene", scene)
     s.connect()
-    s.wait_alive("sim", "controller", *sensors, *(["estimator"] if estimator else []), timeout=60)
+    s.wait_alive(
+        "sim",
+        *(["controller"] if controller else []),
+        *sensors,
+        *(["estimator"] if estimator else []),
+        timeout=60,
+    )
     return s
 
 
@@ -132,6 +141,7 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
         method=method,
         estimator=not oracle,
         robot=f"conv{scene}{method}",
+        controller=False,  # started once this client listens: the error from the start
     )
     try:
         d = SCENE_DEFAULTS[scene]
@@ -153,6 +163,8 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
                     err[m["state_seq"]] = float(np.linalg.norm(y - target))
 
         subs = [s.session.declare_subscriber(s.key("sensors/*/features"), on_features)]
+        wait_for(lambda: err, timeout=30, what="the features of the home pose")
+        s.start("controller", "--scene", scene)
         if oracle:
             subs.append(
                 s.session.declare_subscriber(s.key("robot/state"), lambda x: states.append(1))
