@@ -168,8 +168,26 @@ def transport_floor(name: str, spin: float, count: int, endpoint: str) -> dict:
     physics: the part of the overhead that no change to the service's Python removes.
     """
     scene = make_scene(name)
+    x = scene.task()
+    state = encode(
+        "robot_state",
+        t=0.0,
+        seq=0,
+        source="sim",
+        scene=name,
+        mode="realtime",
+        names=list(scene.task_names),
+        x=x,
+        x_target=x,
+        q=scene.joint_positions,
+        clipped={"step": False, "workspace": False, "joints": False},
+        holding=False,
+        tracking_error=0.0,
+        commands=0,
+        rejected=0,
+    )
     world = encode("world_state", t=0.0, seq=0, source="sim", **scene.world_fields())
-    payloads = [bytes(430), bytes(len(world))]
+    payloads = [bytes(len(state)), bytes(len(world))]
 
     def window(put: bool) -> float:
         n, w0 = 0, time.perf_counter()

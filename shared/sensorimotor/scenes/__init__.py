@@ -256,8 +256,9 @@ class Scene:
     #: and after ~12 s of sim time its position and velocity are subnormal numbers:
     #: subnormal arithmetic is slow on x86, and each control period cost 6x as much
     #: (175 us to 1.09 ms).  1e-100 m or rad is physically 0; products of up to three
-    #: such numbers stay normal (the smallest normal double is 2.2e-308), and a value
-    #: decays by far less than 1e-100 within one period.
+    #: such numbers stay normal (the smallest normal double is 2.2e-308); and within one
+    #: period such a value shrinks ~20-fold, nowhere near the 1e-208 it would take to
+    #: turn subnormal before the next flush.
     FLUSH_BELOW = 1e-100
 
     def step(self) -> None:
