@@ -5,10 +5,12 @@ The only module of the library (with the services) that imports zenoh.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -65,7 +67,8 @@ class StopSignal:
 
     Stopping is bounded: ``grace`` seconds after the signal (or at a second signal) the
     process exits with code 1 however far its shutdown got (a session closing towards a
-    router that died with it must not keep a service alive)."""
+    router that died with it must not keep a service alive); 2 s later, if a call that
+    holds the GIL kept even that from running, faulthandler dumps the stacks and exits."""
 
     def __init__(self, grace: float = 10.0):
         self.event = threading.Event()
@@ -79,6 +82,14 @@ class StopSignal:
         t = threading.Timer(self.grace, self._overdue, args=(signum,))
         t.daemon = True
         t.start()
+        # The backstop: faulthandler's watchdog is a C thread that needs no GIL, so it
+        # also ends a shutdown stuck in a call that holds the GIL, where the timer above
+        # never gets to run.  It prints every thread's stack first: where it was stuck.
+        try:
+            faulthandler.dump_traceback_later(self.grace + 2.0, exit=True, file=sys.stderr)
+        except (AttributeError, OSError, ValueError):  # stderr without a file descriptor
+            self._null = open(os.devnull, "w")  # open until the process ends
+            faulthandler.dump_traceback_later(self.grace + 2.0, exit=True, file=self._null)
 
     def _overdue(self, signum) -> None:
         log.error("still stopping %.0f s after signal %d: exiting", self.grace, signum)
