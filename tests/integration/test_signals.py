@@ -10,29 +10,13 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
 
-from tests.conftest import free_port
-from tests.integration.conftest import ROOT
-
 pytestmark = pytest.mark.integration
 
 SYS_TGKILL = {"x86_64": 234, "aarch64": 131}.get(os.uname().machine)
-
-
-def _start(name: str, *args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}")
-    return subprocess.Popen(
-        [sys.executable, "-m", f"services.{name}.main", *args],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
 
 
 def _zenoh_thread(pid: int, timeout: float = 30.0) -> int:
@@ -43,13 +27,12 @@ def _zenoh_thread(pid: int, timeout: float = 30.0) -> int:
             with open(f"/proc/{pid}/task/{tid}/comm") as f:
                 comm = f.read().strip()
             if comm in ("rx-0", "tx-0", "acc-0", "net-0", "app-0"):
-                time.sleep(1.0)  # past start-up: the service is in its loop
                 return int(tid)
         time.sleep(0.1)
     raise TimeoutError(f"no Zenoh thread in {pid}")
 
 
-@pytest.mark.skipif(SYS_TGKILL is None, reason="tgkill's syscall number is known here")
+@pytest.mark.skipif(SYS_TGKILL is None, reason="no tgkill number for this CPU")
 @pytest.mark.parametrize(
     ("service", "args"),
     [
@@ -60,24 +43,15 @@ def _zenoh_thread(pid: int, timeout: float = 30.0) -> int:
         ("force", ("--scene", "ultrasound")),
     ],
 )
-def test_sigterm_on_a_zenoh_thread_still_stops_the_service(service, args, tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = _start("router", "--listen", endpoint)
-    procs = [router]
-    try:
-        if service == "router":
-            target = router
-        else:
-            extra = ("--snapshot", str(tmp_path / "s.msgpack")) if service == "estimator" else ()
-            target = _start(service, "--connect", endpoint, *args, *extra)
-            procs.append(target)
-        tid = _zenoh_thread(target.pid)
-        libc = ctypes.CDLL(None, use_errno=True)
-        assert libc.syscall(SYS_TGKILL, target.pid, tid, signal.SIGTERM) == 0
-        # an orderly stop: well within the 10 s grace, and exit code 0
-        assert target.wait(20) == 0
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+def test_sigterm_on_a_zenoh_thread_still_stops_the_service(procs, service, args, tmp_path):
+    procs.connect()
+    if service != "router":
+        extra = ("--snapshot", str(tmp_path / "s.msgpack")) if service == "estimator" else ()
+        procs.start(service, *args, *extra)
+    procs.wait_alive(service)  # in its loop
+    target = procs.procs[service]
+    tid = _zenoh_thread(target.pid)
+    libc = ctypes.CDLL(None, use_errno=True)
+    assert libc.syscall(SYS_TGKILL, target.pid, tid, signal.SIGTERM) == 0
+    # an orderly stop: well within the 10 s grace, and exit code 0
+    assert target.wait(20) == 0
