@@ -34,11 +34,7 @@ def main(settings: RouterSettings) -> int:
     with open_session(settings.bus) as session, StopSignal() as stop:
         token = session.liveliness().declare_token(Keys(settings.bus.robot).alive("router"))
         log.info("router listening on %s", settings.bus.listen)
-        # Timed waits: SIGTERM may be delivered to one of Zenoh's threads, and then only a
-        # main thread that wakes on its own runs the Python handler; an untimed wait would
-        # sleep through it, for good.
-        while not stop.wait(0.2):
-            pass
+        stop.wait()  # (it wakes every 0.2 s: see bus._StopEvent)
         token.undeclare()
     log.info("router stopped")
     return 0

@@ -56,6 +56,13 @@ def scalar(name: str, value, *, minimum: float = 0.0, strict: bool = False) -> f
     return x
 
 
+def count(name: str, value) -> int:
+    """An integer >= 0 (a bool is not one)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+        raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
+    return int(value)
+
+
 def dimension(name: str, value) -> int:
     """A positive integer size."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:

@@ -62,6 +62,26 @@ def open_session(bus: BusSettings) -> zenoh.Session:
             delay = min(2 * delay, 1.0)
 
 
+class _StopEvent(threading.Event):
+    """The stop event, whose waits wake every 0.2 s however long they are.
+
+    A process-directed signal may land on any thread that does not block it, one of
+    Zenoh's say; Python then runs its handler only when the main thread next wakes.  A
+    main thread asleep in ``wait()`` with no (or a long) timeout slept through SIGTERM
+    for good (the router did, and outlived a killed ``sensorimotor up``)."""
+
+    SLICE = 0.2
+
+    def wait(self, timeout: float | None = None) -> bool:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = self.SLICE if deadline is None else min(self.SLICE, deadline - time.monotonic())
+            if left <= 0:
+                return self.is_set()
+            if super().wait(left):
+                return True
+
+
 class StopSignal:
     """A ``threading.Event`` set by SIGINT or SIGTERM while the context is active.
 
@@ -71,7 +91,7 @@ class StopSignal:
     holds the GIL kept even that from running, faulthandler dumps the stacks and exits."""
 
     def __init__(self, grace: float = 10.0):
-        self.event = threading.Event()
+        self.event = _StopEvent()
         self.grace = grace
         self._old = {}
 

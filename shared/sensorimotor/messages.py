@@ -302,9 +302,7 @@ class Encoder:
 def _vector_head(size: int) -> bytes:
     """The packed form of an encoded float64 vector of ``size``, all but its raw bytes
     (which go last): what :func:`arrays.encode` gives, packed by msgpack."""
-    return msgpack.packb({"shape": [size], "dtype": arrays.DTYPE, "data": bytes(8 * size)})[
-        : -8 * size or None
-    ]
+    return msgpack.packb(arrays.encode(np.zeros(size), binary=True))[: -8 * size or None]
 
 
 def decode(kind: str, payload: bytes) -> Message:

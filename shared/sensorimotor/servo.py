@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorimotor import _validate as check
 from sensorimotor.control import motor_action, sat
 from sensorimotor.fusion import SCENE_DEFAULTS
 
@@ -100,13 +101,7 @@ class Servo:
             ("commands", "holds", "recovering", "rejected_targets", "rejected_jacobians", "errors"),
             0,
         )
-        if (
-            isinstance(recover_after, bool)
-            or not isinstance(recover_after, int)
-            or recover_after < 0
-        ):
-            raise ValueError(f"recover_after: expected an integer >= 0, got {recover_after!r}")
-        self.recover_after = recover_after
+        self.recover_after = check.count("recover_after", recover_after)
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.x_good: np.ndarray | None = None  # the last pose with every feature measured
         self._lost_for = 0
@@ -178,10 +173,7 @@ class Servo:
 
     def on_state(self, x) -> None:
         """The robot's pose (its ``x_target``) at the state the next action answers."""
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.n,) or not np.isfinite(x).all():
-            raise ValueError(f"x: expected {self.n} finite numbers ({', '.join(self.task)})")
-        self.x = x.copy()
+        self.x = check.vector("x", x, self.n).copy()
 
     def features_seen_since(self, state_seq: int) -> bool:
         """Whether every feature has been measured at or after robot state ``state_seq``."""

@@ -286,8 +286,10 @@ def test_a_sensor_that_went_is_waited_for_not_recovered_from():
     assert [s.action()[1] for _ in range(5)] == ["holding"] * 5
     with pytest.raises(ValueError, match="recover_after: expected an integer >= 0"):
         servo(recover_after=-1)
-    with pytest.raises(ValueError, match="x: expected 4 finite numbers"):
+    with pytest.raises(ValueError, match="x: contains NaN or Inf"):
         s.on_state([0.0, np.nan, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"x: expected shape \(4,\)"):
+        s.on_state([0.0, 0.0])
 
 
 def test_converged_with_hysteresis():

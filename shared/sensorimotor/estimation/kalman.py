@@ -156,13 +156,7 @@ class KalmanBroyden(Estimator):
         for name in ("gate_probability", "inflate_probability"):
             if getattr(self, name) > 1.0:
                 raise ValueError(f"{name}: expected a probability in (0, 1]")
-        if (
-            isinstance(inflate_after, bool)
-            or not isinstance(inflate_after, int)
-            or inflate_after < 0
-        ):
-            raise ValueError(f"inflate_after: expected an integer >= 0, got {inflate_after!r}")
-        self.inflate_after = inflate_after
+        self.inflate_after = check.count("inflate_after", inflate_after)
         self.inflate_scale = check.scalar("inflate_scale", inflate_scale)
 
         if order not in (1, 2):
