@@ -79,9 +79,12 @@ class Sim:
         self.holding = False
         self.watchdog_trips = 0
         self.last_clipped = {"step": False, "workspace": False, "joints": False}
-        # SimpleQueue (C, unbounded, no task tracking): the realtime loop looks at both
-        # every period, and empty() is a cheap check where get_nowait() raises.
-        self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        # The loops look at both every period with empty(), a cheap check where
+        # get_nowait() raises.  Commands are a queue.Queue because lockstep waits on them:
+        # SimpleQueue.get(timeout) blocks for good when a signal interrupts it near its
+        # deadline (CPython 3.11; a SIGTERM then never stopped the sim).  Queries are only
+        # ever taken without waiting, and SimpleQueue is the cheaper there.
+        self._commands: queue.Queue = queue.Queue()
         self._queries: queue.SimpleQueue = queue.SimpleQueue()
         self._reject_log = RateLimitedLog(log)
         self._state_payload = b""

@@ -55,3 +55,51 @@ def test_sigterm_on_a_zenoh_thread_still_stops_the_service(procs, service, args,
     assert libc.syscall(SYS_TGKILL, target.pid, tid, signal.SIGTERM) == 0
     # an orderly stop: well within the 10 s grace, and exit code 0
     assert target.wait(20) == 0
+
+
+STORM = r"""
+import os, signal, sys, threading, time
+from sensorimotor.bus import open_session
+from services.sim.main import Sim, parse
+
+settings = parse(["--robot", sys.argv[1], "--connect", sys.argv[2], "--mode", sys.argv[3]])
+with open_session(settings.bus) as session:
+    sim = Sim(settings, session)
+    sim.declare()
+    signal.signal(signal.SIGUSR1, lambda *_: None)
+    stop = threading.Event()
+    pid = os.getpid()
+
+    def storm():  # a signal every half millisecond: some land as a wait's deadline nears
+        while not stop.is_set():
+            time.sleep(0.0005)
+            os.kill(pid, signal.SIGUSR1)
+
+    threading.Thread(target=storm, daemon=True).start()
+    threading.Timer(2.0, stop.set).start()
+    sim.run(stop)
+    sim.undeclare()
+print("stopped", sim.seq, flush=True)
+"""
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_sim_loop_still_sees_its_stop_under_a_storm_of_signals(procs, mode):
+    """The loop's waits return on time however often signals interrupt them (a lockstep
+    sim waiting on a SimpleQueue blocked for good after one that landed near the
+    wait's deadline, and a SIGTERM then never stopped it)."""
+    import subprocess
+    import sys
+
+    from tests.integration.conftest import ROOT
+
+    out = subprocess.run(
+        [sys.executable, "-c", STORM, procs.robot, procs.endpoint, mode],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}"),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("stopped"), out.stderr
