@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import sys
 import time
 from typing import Any
 
@@ -29,7 +28,7 @@ import numpy as np
 import zenoh
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog
+from sensorimotor.bus import RateLimitedLog, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.fusion import SCENE_DEFAULTS
 from sensorimotor.keys import Keys
@@ -278,8 +277,8 @@ def parse(argv=None) -> ControllerSettings:
 
 
 def main(argv=None) -> int:
-    return serve("controller", parse, ControllerService)
+    return serve("controller", parse, ControllerService, argv)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_and_exit(main)

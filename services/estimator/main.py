@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ from typing import Any
 import zenoh
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog
+from sensorimotor.bus import RateLimitedLog, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.fusion import METHODS, SCENE_DEFAULTS, FeatureSample, Fusion
@@ -336,8 +335,8 @@ def parse(argv=None) -> EstimatorSettings:
 
 
 def main(argv=None) -> int:
-    return serve("estimator", parse, EstimatorService)
+    return serve("estimator", parse, EstimatorService, argv)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_and_exit(main)

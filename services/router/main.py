@@ -11,10 +11,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import sys
 
 from sensorimotor import config
-from sensorimotor.bus import StopSignal, open_session
+from sensorimotor.bus import StopSignal, open_session, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 
@@ -59,9 +58,14 @@ def parse(argv=None) -> RouterSettings:
     )
 
 
-if __name__ == "__main__":
+def cli(argv=None) -> int | str:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
-        sys.exit(main(parse()))
+        settings = parse(argv)
     except ValueError as exc:
-        sys.exit(f"router: {exc}")
+        return f"router: {exc}"
+    return main(settings)
+
+
+if __name__ == "__main__":
+    run_and_exit(cli)

@@ -23,11 +23,10 @@ import dataclasses
 import logging
 import math
 import queue
-import sys
 import time
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog, StopSignal, open_session
+from sensorimotor.bus import RateLimitedLog, StopSignal, open_session, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, decode, parse_request
@@ -342,12 +341,16 @@ def parse(argv=None) -> SimSettings:
     )
 
 
-if __name__ == "__main__":
+def cli(argv=None) -> int | str:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
-        settings = parse()
+        settings = parse(argv)
         # Validate the scene and its parameters before touching the network.
         make_scene(settings.scene, settings.params, settings.control_period)
     except ValueError as exc:
-        sys.exit(f"sim: {exc}")
-    sys.exit(main(settings))
+        return f"sim: {exc}"
+    return main(settings)
+
+
+if __name__ == "__main__":
+    run_and_exit(cli)

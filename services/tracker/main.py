@@ -4,9 +4,8 @@
     python -m services.tracker.main --scene beam --connect tcp/127.0.0.1:7447
 """
 
-import sys
-
+from sensorimotor.bus import run_and_exit
 from sensorimotor.sensor_service import main
 
 if __name__ == "__main__":
-    sys.exit(main("tracker"))
+    run_and_exit(lambda: main("tracker"))

@@ -4,9 +4,8 @@
     python -m services.ultrasound.main --scene ultrasound --connect tcp/127.0.0.1:7447
 """
 
-import sys
-
+from sensorimotor.bus import run_and_exit
 from sensorimotor.sensor_service import main
 
 if __name__ == "__main__":
-    sys.exit(main("ultrasound"))
+    run_and_exit(lambda: main("ultrasound"))

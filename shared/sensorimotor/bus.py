@@ -13,6 +13,9 @@ import signal
 import sys
 import threading
 import time
+import traceback
+from collections.abc import Callable
+from typing import NoReturn
 
 import zenoh
 
@@ -88,7 +91,9 @@ class StopSignal:
     Stopping is bounded: ``grace`` seconds after the signal (or at a second signal) the
     process exits with code 1 however far its shutdown got (a session closing towards a
     router that died with it must not keep a service alive); 2 s later, if a call that
-    holds the GIL kept even that from running, faulthandler dumps the stacks and exits."""
+    holds the GIL kept even that from running, faulthandler dumps the stacks and exits;
+    2 s after that the kernel ends it with SIGALRM, if the hang came after the
+    interpreter had finalised (faulthandler's watchdog is gone by then)."""
 
     def __init__(self, grace: float = 10.0):
         self.event = _StopEvent()
@@ -110,6 +115,11 @@ class StopSignal:
         except (AttributeError, OSError, ValueError):  # stderr without a file descriptor
             self._null = open(os.devnull, "w")  # open until the process ends
             faulthandler.dump_traceback_later(self.grace + 2.0, exit=True, file=self._null)
+        # The last resort is the kernel's: SIGALRM's default action ends the process with
+        # no thread and no GIL, and an interval timer outlives the interpreter's
+        # finalisation, so it also ends a hang in a C exit handler.
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, self.grace + 4.0)
 
     def _overdue(self, signum) -> None:
         log.error("still stopping %.0f s after signal %d: exiting", self.grace, signum)
@@ -124,6 +134,35 @@ class StopSignal:
     def __exit__(self, *exc) -> None:
         for sig, handler in self._old.items():
             signal.signal(sig, handler)
+
+
+def run_and_exit(main: Callable[[], int | str | None]) -> NoReturn:
+    """A service's ``__main__``: run ``main`` and end the process with its result (an
+    exit code, or a message for stderr and code 1, as ``sys.exit`` takes them), flushing
+    the logs and standard streams but skipping the interpreter's finalisation.
+
+    By then the service has closed its session and written its files.  Finalisation
+    only tears down what the process is about to lose anyway, with Zenoh's threads still
+    alive, and a hang there is past faulthandler's watchdog (cancelled early in it).  A
+    service that outlived a SIGKILLed ``sensorimotor up`` by 20 s in CI, with a bounded
+    stop armed, is the one such hang I know of; skipping finalisation rules it out."""
+    try:
+        code = main()
+    except SystemExit as exc:
+        code = exc.code
+    except BaseException:  # an unexpected error: its traceback, then code 1
+        traceback.print_exc()
+        code = 1
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        code = 1
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a pipe whose reader died with `up`
+            pass
+    os._exit(0 if code is None else int(code))
 
 
 class RateLimitedLog:

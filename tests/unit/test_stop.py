@@ -19,16 +19,9 @@ print("finished", flush=True)
 """
 
 
-@pytest.mark.parametrize(
-    "hang",
-    [
-        "import time; time.sleep(600)",  # releases the GIL: the grace timer ends it
-        # holds the GIL for minutes (catastrophic backtracking in C): no Python thread
-        # runs; only faulthandler's C watchdog can end it
-        're.match(r"(a+)+$", "a" * 36 + "b")',
-    ],
-)
-def test_a_stuck_shutdown_still_ends_soon_after_the_grace(hang):
+def _sigterm(hang: str):
+    """Run STUCK with ``hang`` as its shutdown, SIGTERM it once ready: (returncode,
+    stdout, stderr, seconds from the signal to the end)."""
     p = subprocess.Popen(
         [sys.executable, "-c", STUCK.format(hang=hang)],
         stdout=subprocess.PIPE,
@@ -42,9 +35,69 @@ def test_a_stuck_shutdown_still_ends_soon_after_the_grace(hang):
         out, err = p.communicate(timeout=30)
     finally:
         p.kill()
-    took = time.monotonic() - t0
-    assert p.returncode == 1, err
+    return p.returncode, out, err, time.monotonic() - t0
+
+
+@pytest.mark.parametrize(
+    "hang",
+    [
+        "import time; time.sleep(600)",  # releases the GIL: the grace timer ends it
+        # holds the GIL for minutes (catastrophic backtracking in C): no Python thread
+        # runs; only faulthandler's C watchdog can end it
+        're.match(r"(a+)+$", "a" * 36 + "b")',
+    ],
+)
+def test_a_stuck_shutdown_still_ends_soon_after_the_grace(hang):
+    code, out, err, took = _sigterm(hang)
+    assert code == 1, err
     assert "stopping" in out and "finished" not in out
     assert took < 15  # grace 1 s, backstop 2 s later; generous for a loaded machine
     if "re.match" in hang:
         assert "Thread" in err and "<string>" in err  # faulthandler's stacks, to debug with
+
+
+# A hang in a C exit handler, after the interpreter has finalised: libc's pause().
+HANG_AT_EXIT = (
+    "import ctypes; libc = ctypes.CDLL(None); "
+    "libc.__cxa_atexit(ctypes.cast(libc.pause, ctypes.c_void_p), None, None)"
+)
+
+
+def test_a_hang_after_finalisation_is_ended_by_the_kernel():
+    """faulthandler's watchdog is cancelled during finalisation; only the interval
+    timer's SIGALRM (grace + 4 s) is left to end the process."""
+    code, out, err, took = _sigterm(HANG_AT_EXIT)
+    assert "finished" in out  # the shutdown itself went through
+    assert code == -signal.SIGALRM, err
+    assert took < 15  # 5 s, generous for a loaded machine
+
+
+@pytest.mark.parametrize(
+    ("result", "code", "stderr"),
+    [(0, 0, ""), (None, 0, ""), (3, 3, ""), ("sim: bad scene", 1, "sim: bad scene\n")],
+)
+def test_run_and_exit_skips_finalisation_but_not_the_output(result, code, stderr):
+    script = (
+        f"{HANG_AT_EXIT}\n"
+        "from sensorimotor.bus import run_and_exit\n"
+        "def main():\n"
+        "    print('written, not flushed')\n"  # a pipe: block-buffered
+        f"    return {result!r}\n"
+        "run_and_exit(main)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    assert out.returncode == code  # and at once: the exit handler that hangs never ran
+    assert out.stdout == "written, not flushed\n"
+    assert out.stderr == stderr
+
+
+def test_run_and_exit_reports_an_unexpected_error_with_code_1():
+    script = (
+        "from sensorimotor.bus import run_and_exit\n"
+        "def main():\n"
+        "    raise RuntimeError('boom')\n"
+        "run_and_exit(main)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1
+    assert "RuntimeError: boom" in out.stderr and "Traceback" in out.stderr
