@@ -88,19 +88,40 @@ class _StopEvent(threading.Event):
 class StopSignal:
     """A ``threading.Event`` set by SIGINT or SIGTERM while the context is active.
 
+    The signal is acted on by a thread of its own, woken through the interpreter's
+    wakeup fd, not by a Python handler: those run only on the main thread, once it next
+    runs bytecode, and a main thread stuck in a call that never returns would never see
+    the stop.  The loops' waits wake every 0.2 s (see _StopEvent), so they do.
+
     Stopping is bounded: ``grace`` seconds after the signal (or at a second signal) the
     process exits with code 1 however far its shutdown got (a session closing towards a
     router that died with it must not keep a service alive); 2 s later, if a call that
     holds the GIL kept even that from running, faulthandler dumps the stacks and exits;
     2 s after that the kernel ends it with SIGALRM, if the hang came after the
-    interpreter had finalised (faulthandler's watchdog is gone by then)."""
+    interpreter had finalised (faulthandler's watchdog is gone by then).  What none of
+    them can end is a thread that holds the GIL for good before the signal came: then
+    even the thread that takes the signal cannot run."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self, grace: float = 10.0):
         self.event = _StopEvent()
         self.grace = grace
         self._old = {}
 
-    def _on_signal(self, signum, _frame) -> None:
+    @staticmethod
+    def _on_signal(_signum, _frame) -> None:
+        """The Python handler: none of the work (see _listen), but installed, so the
+        signal does not kill the process and its number reaches the wakeup fd."""
+
+    def _listen(self, fd: int) -> None:
+        while data := os.read(fd, 64):  # empty: the write end closed (__exit__)
+            for signum in data:  # one byte per signal, whatever handler it has
+                if signum in self.SIGNALS:
+                    self._stop(signum)
+        os.close(fd)
+
+    def _stop(self, signum: int) -> None:
         if self.event.is_set():
             os._exit(1)  # asked twice
         self.event.set()
@@ -115,10 +136,9 @@ class StopSignal:
         except (AttributeError, OSError, ValueError):  # stderr without a file descriptor
             self._null = open(os.devnull, "w")  # open until the process ends
             faulthandler.dump_traceback_later(self.grace + 2.0, exit=True, file=self._null)
-        # The last resort is the kernel's: SIGALRM's default action ends the process with
-        # no thread and no GIL, and an interval timer outlives the interpreter's
-        # finalisation, so it also ends a hang in a C exit handler.
-        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        # The last resort is the kernel's: SIGALRM's default action (set in __enter__)
+        # ends the process with no thread and no GIL, and an interval timer outlives the
+        # interpreter's finalisation, so it also ends a hang in a C exit handler.
         signal.setitimer(signal.ITIMER_REAL, self.grace + 4.0)
 
     def _overdue(self, signum) -> None:
@@ -127,13 +147,20 @@ class StopSignal:
         os._exit(1)
 
     def __enter__(self) -> threading.Event:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        r, self._wake = os.pipe()
+        os.set_blocking(self._wake, False)  # a full pipe drops bytes, never blocks
+        self._old_wakeup = signal.set_wakeup_fd(self._wake, warn_on_full_buffer=False)
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        for sig in self.SIGNALS:
             self._old[sig] = signal.signal(sig, self._on_signal)
+        threading.Thread(target=self._listen, args=(r,), daemon=True, name="stop").start()
         return self.event
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._old.items():
             signal.signal(sig, handler)
+        signal.set_wakeup_fd(self._old_wakeup)
+        os.close(self._wake)  # the listener reads EOF and ends
 
 
 def run_and_exit(main: Callable[[], int | str | None]) -> NoReturn:

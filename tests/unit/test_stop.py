@@ -101,3 +101,29 @@ def test_run_and_exit_reports_an_unexpected_error_with_code_1():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
     assert out.returncode == 1
     assert "RuntimeError: boom" in out.stderr and "Traceback" in out.stderr
+
+
+STUCK_BEFORE = r"""
+import signal, threading
+from sensorimotor.bus import StopSignal
+with StopSignal(grace=1.0) as stop:
+    # The kernel must hand SIGTERM to another thread, and the main thread never wakes.
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    print("ready", flush=True)
+    threading.Event().wait()
+"""
+
+
+def test_the_stop_does_not_need_the_main_thread():
+    """A main thread stuck for good in a call that releases the GIL never runs a Python
+    signal handler; the stop is still taken (its grace timer ends the process)."""
+    p = subprocess.Popen([sys.executable, "-c", STUCK_BEFORE], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == 1
+    assert time.monotonic() - t0 < 15  # grace 1 s
