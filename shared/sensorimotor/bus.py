@@ -124,7 +124,8 @@ class StopSignal:
     def _stop(self, signum: int) -> None:
         if self.event.is_set():
             os._exit(1)  # asked twice
-        self.event.set()
+        # Every backstop is armed before the event is set: once the main thread wakes,
+        # a shutdown that holds the GIL may never give this thread another turn.
         t = threading.Timer(self.grace, self._overdue, args=(signum,))
         t.daemon = True
         t.start()
@@ -140,6 +141,7 @@ class StopSignal:
         # ends the process with no thread and no GIL, and an interval timer outlives the
         # interpreter's finalisation, so it also ends a hang in a C exit handler.
         signal.setitimer(signal.ITIMER_REAL, self.grace + 4.0)
+        self.event.set()
 
     def _overdue(self, signum) -> None:
         log.error("still stopping %.0f s after signal %d: exiting", self.grace, signum)
