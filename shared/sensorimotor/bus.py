@@ -172,9 +172,9 @@ def run_and_exit(main: Callable[[], int | str | None]) -> NoReturn:
 
     By then the service has closed its session and written its files.  Finalisation
     only tears down what the process is about to lose anyway, with Zenoh's threads still
-    alive, and a hang there is past faulthandler's watchdog (cancelled early in it).  A
-    service that outlived a SIGKILLed ``sensorimotor up`` by 20 s in CI, with a bounded
-    stop armed, is the one such hang I know of; skipping finalisation rules it out."""
+    alive, and a hang there is past faulthandler's watchdog (cancelled during it): one
+    way a service could outlive a SIGKILLed ``sensorimotor up`` for good, as one did
+    by 20 s in CI (not reproduced here).  Skipping finalisation rules that way out."""
     try:
         code = main()
     except SystemExit as exc:
