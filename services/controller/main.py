@@ -148,7 +148,7 @@ class ControllerService:
         if msg.seq > self._acted_seq:
             self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"])
             try:
-                self.servo.on_state(msg["x_target"])
+                self.servo.on_state(msg["x_target"], msg["x_min"], msg["x_max"])
             except ValueError as exc:
                 self._reject("state", exc)
 

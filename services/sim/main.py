@@ -96,6 +96,7 @@ class Sim:
             scene=sc.name,
             mode=settings.mode,
             names=list(sc.task_names),
+            **dict(zip(("x_min", "x_max"), sc.workspace_bounds(), strict=True)),
         )
         self._encode_world = Encoder("world_state", self.source, scene=sc.name, model=sc.model_hash)
 

@@ -85,7 +85,7 @@ class Loop:
         self.seq += 1
         world = world_state(sc, self.seq)  # (its mj_forward first: current positions)
         self.fusion.on_state(sc.time, self.seq, sc.x_target.copy())
-        self.servo.on_state(sc.x_target)
+        self.servo.on_state(sc.x_target, *sc.workspace_bounds())
         for s in self.sensors:
             r = s.sample(world)
             if r is None:

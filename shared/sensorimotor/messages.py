@@ -108,6 +108,9 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "names": _names,  # task coordinates, e.g. ["px", "py", "pz", "pitch"]
         "x": _array(None),  # measured x
         "x_target": _array(None),  # where the position interface is taking it
+        # the box the position interface keeps x_target in (absent: none stated)
+        "x_min": _optional(_array(None)),
+        "x_max": _optional(_array(None)),
         "q": _array(None),  # joint positions
         "clipped": _map(_bool),  # step, workspace, joints
         "holding": _bool,  # watchdog: no command within command_timeout
@@ -165,8 +168,17 @@ def _check_jacobian(fields: dict[str, Any]) -> None:
         raise MessageError(f"jacobian: expected shape {shape}, got {fields['jacobian'].shape}")
 
 
+def _check_robot_state(fields: dict[str, Any]) -> None:
+    n = len(fields["names"])
+    for name in ("x", "x_target", "x_min", "x_max"):
+        v = fields[name]
+        if v is not None and v.shape != (n,):
+            raise MessageError(f"{name}: expected shape ({n},) for {n} names, got {v.shape}")
+
+
 #: Checks across the fields of one message, run after each field's own check.
 _CROSS_CHECKS: dict[str, Callable[[dict[str, Any]], None]] = {
+    "robot_state": _check_robot_state,
     "features": _check_features,
     "jacobian": _check_jacobian,
 }

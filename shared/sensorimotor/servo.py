@@ -23,6 +23,13 @@ Status, as ``controller/state`` reports it:
   slice) and nothing brings them back.  Back at x_good with the feature still lost, it
   holds.
 - ``stale``: features or Jacobian older than ``stale_after``: u = 0.
+
+At the position interface's workspace bounds (when the robot states them), ``reason``
+and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
+beyond: the interface clips that part of u to nothing.  The law itself is not changed
+there: a robot pinned at a bound by a wrong-signed column of Â learns nothing about
+that column, which no longer moves, and re-solving the law over the free coordinates
+alone (an active set) was tried and got such a robot out no more often.
 """
 
 from __future__ import annotations
@@ -103,6 +110,8 @@ class Servo:
         )
         self.recover_after = check.count("recover_after", recover_after)
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
+        self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
+        self.at_bounds: dict[str, str] = {}  # at a bound u pushes beyond: "lower"/"upper"
         self.x_good: np.ndarray | None = None  # the last pose with every feature measured
         self._lost_for = 0
         self.e0_norm: float | None = None
@@ -171,9 +180,17 @@ class Servo:
             raise ValueError(f"jacobian: expected {self.m}×{self.n} finite values")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
 
-    def on_state(self, x) -> None:
-        """The robot's pose (its ``x_target``) at the state the next action answers."""
-        self.x = check.vector("x", x, self.n).copy()
+    def on_state(self, x, x_min=None, x_max=None) -> None:
+        """The robot's pose (its ``x_target``) at the state the next action answers, and
+        the box its position interface keeps it in, when it states one."""
+        x = check.vector("x", x, self.n).copy()
+        bounds = None
+        if x_min is not None and x_max is not None:
+            lo, hi = check.vector("x_min", x_min, self.n), check.vector("x_max", x_max, self.n)
+            if not np.all(lo <= hi):
+                raise ValueError(f"x_min, x_max: expected x_min <= x_max, got {lo} and {hi}")
+            bounds = (lo.copy(), hi.copy())
+        self.x, self.bounds = x, bounds
 
     def features_seen_since(self, state_seq: int) -> bool:
         """Whether every feature has been measured at or after robot state ``state_seq``."""
@@ -196,6 +213,7 @@ class Servo:
         """The motor command now, and the status (see the module notes)."""
         now = self.clock()
         u = np.zeros(self.n)
+        self.at_bounds = {}
         missing = [n for n in self.features if n not in self.latest]
         lost = [n for n in self.features if n in self.latest and self.latest[n].value is None]
         old = [
@@ -226,12 +244,20 @@ class Servo:
         except ValueError as exc:
             self.counts["errors"] += 1
             return self._hold(np.zeros(self.n), "holding", str(exc))
+        if self.bounds is not None and self.x is not None:
+            lo, hi = self.bounds
+            for j in np.flatnonzero((self.x >= hi) & (u > 0)):
+                self.at_bounds[self.task[j]] = "upper"
+            for j in np.flatnonzero((self.x <= lo) & (u < 0)):
+                self.at_bounds[self.task[j]] = "lower"
+        at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items())
         norm = float(np.linalg.norm(e))
         # converged below the fraction; converging again only above twice it (hysteresis,
         # so that noise at the threshold does not flap the status)
         bound = self.converged_fraction * max(self.e0_norm, 1e-300)
         done = norm <= (2.0 * bound if self.status == "converged" else bound)
-        self.status, self.reason = ("converged" if done else "converging"), None
+        self.status = "converged" if done else "converging"
+        self.reason = f"at a workspace bound that u pushes beyond (clipped): {at}" if at else None
         self.counts["commands"] += 1
         self.last_u = u
         if self.x is not None:
@@ -288,6 +314,7 @@ class Servo:
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
+            "at_bounds": dict(self.at_bounds),
             "jacobian_method": self.A_method,
             "jacobian_age": None if self.A_wall is None else now - self.A_wall,
             "inputs": {

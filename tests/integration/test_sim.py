@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import SCHEMA_VERSION, decode, encode
+from sensorimotor.scenes import BeamScene
 from tests.integration.conftest import ROOT, wait_for
 
 pytestmark = pytest.mark.integration
@@ -64,6 +65,10 @@ def test_lockstep_command_advances_one_period_and_moves_x(beam):
     np.testing.assert_allclose(s1["x_target"] - s0["x_target"], u, atol=1e-12)
     np.testing.assert_allclose(s1["x"], s1["x_target"], atol=1e-3)
     assert s1["commands"] == s0["commands"] + 1 and s1["names"] == ["px", "py", "pz", "pitch"]
+    # the workspace box, stated: BeamScene.workspace about the home pose
+    lo, hi = BeamScene.workspace
+    np.testing.assert_allclose(s1["x_max"] - s1["x_min"], np.subtract(hi, lo), atol=1e-12)
+    assert np.all(s1["x_min"] <= s1["x_target"]) and np.all(s1["x_target"] <= s1["x_max"])
 
 
 @pytest.mark.parametrize(

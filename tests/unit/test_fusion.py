@@ -316,3 +316,30 @@ def test_bad_targets_and_gains_are_named_and_counted():
     with pytest.raises(ValueError, match="jacobian"):
         s.on_jacobian(["mu", "phi"], ["px"], np.zeros((2, 1)))
     json.dumps(s.report())
+
+
+def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
+    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None)
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s.on_jacobian(names, task, A_TRUE)
+    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    lo, hi = np.full(4, -1.0), np.full(4, 1.0)
+    law = motor_action(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4)
+    s.on_state(np.zeros(4), lo, hi)  # inside
+    u, st = s.action()
+    assert st == "converging" and s.reason is None and s.report()["at_bounds"] == {}
+    # pz at the bound u points to, pitch at the other one: only pz is named
+    x = np.zeros(4)
+    x[2] = hi[2] if law[2] > 0 else lo[2]
+    x[3] = lo[3] if law[3] > 0 else hi[3]
+    s.on_state(x, lo, hi)
+    u, st = s.action()
+    np.testing.assert_allclose(u, law)  # the law itself is unchanged
+    side = "upper" if law[2] > 0 else "lower"
+    assert st == "converging" and s.report()["at_bounds"] == {"pz": side}
+    assert s.reason == f"at a workspace bound that u pushes beyond (clipped): pz ({side})"
+    s.on_state(x)  # a robot that states no box: nothing to name
+    s.action()
+    assert s.report()["at_bounds"] == {} and s.reason is None
+    with pytest.raises(ValueError, match="x_min, x_max: expected x_min <= x_max"):
+        s.on_state(x, hi, lo)

@@ -34,6 +34,36 @@ def test_arrays_round_trip_bit_exactly():
     assert (msg.t, msg.seq, msg.source) == (1.5, 2, "sim")
 
 
+def test_robot_state_poses_and_workspace_match_the_names():
+    x = np.zeros(4)
+    msg = decode(
+        "robot_state",
+        encode("robot_state", t=0, seq=0, source="sim", x=x, x_target=x, q=x, **STATE),
+    )
+    assert msg["x_min"] is None and msg["x_max"] is None  # optional: a robot may state none
+    box = dict(x_min=-np.ones(4), x_max=np.ones(4))
+    msg = decode(
+        "robot_state",
+        encode("robot_state", t=0, seq=0, source="sim", x=x, x_target=x, q=x, **box, **STATE),
+    )
+    np.testing.assert_array_equal(msg["x_max"], np.ones(4))
+    bad = encode(
+        "robot_state",
+        t=0,
+        seq=0,
+        source="sim",
+        x=x,
+        x_target=x,
+        q=x,
+        x_min=-np.ones(3),
+        x_max=np.ones(4),
+        validate=False,
+        **STATE,
+    )
+    with pytest.raises(MessageError, match=r"x_min: expected shape \(4,\) for 4 names, got \(3,\)"):
+        decode("robot_state", bad)
+
+
 def test_decode_names_the_bad_field():
     good = dict(t=0.0, seq=0, source="c")
     with pytest.raises(MessageError, match="u: missing"):
@@ -65,12 +95,20 @@ def test_decode_names_the_bad_field():
 @pytest.mark.parametrize("size", [0, 1, 4, 31, 32, 5000, 9000])  # bin8, bin16, bin32 data
 def test_encoder_gives_what_encode_gives(size):
     """Same decoded message, and byte for byte the same map once keys are sorted."""
-    enc = Encoder("robot_state", "sim", scene="beam", mode="lockstep", names=STATE["names"])
+    names = [f"x{i}" for i in range(size)]
+    enc = Encoder("robot_state", "sim", scene="beam", mode="lockstep", names=names)
     x = np.linspace(-1.0, 1.0, size)
     fields = {k: v for k, v in STATE.items() if k not in ("scene", "mode", "names")}
     fast = enc(t=2.0, seq=9, x=x, x_target=x[::-1], q=x[::2], **fields)
     slow = encode(
-        "robot_state", t=2.0, seq=9, source="sim", x=x, x_target=x[::-1], q=x[::2], **STATE
+        "robot_state",
+        t=2.0,
+        seq=9,
+        source="sim",
+        x=x,
+        x_target=x[::-1],
+        q=x[::2],
+        **{**STATE, "names": names},
     )
     a, b = decode("robot_state", fast), decode("robot_state", slow)
     assert (a.t, a.seq, a.source) == (b.t, b.seq, b.source)

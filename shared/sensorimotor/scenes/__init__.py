@@ -244,9 +244,17 @@ class Scene:
         measured pose instead would make x_target jump by the tracking error, in
         directions no command ever moved: motion the estimator would learn from.)"""
 
+    def workspace_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The box (lo, hi) the position interface keeps ``x_target`` in, in task
+        coordinates: ``workspace`` about the home pose.  (A scene may clip further: the
+        beam's reach.)"""
+        return (
+            self._home_x + np.asarray(self.workspace[0]),
+            self._home_x + np.asarray(self.workspace[1]),
+        )
+
     def _limit_workspace(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
-        lo = self._home_x + np.asarray(self.workspace[0])
-        hi = self._home_x + np.asarray(self.workspace[1])
+        lo, hi = self.workspace_bounds()
         y = np.clip(x, lo, hi)
         return y, bool(np.any(y != x))
 
