@@ -14,7 +14,8 @@
 - ``controller/control``: ``{"gain": .., "limit": .., "damping": ..}`` at run time;
 - holds (commands zero) when features or the Jacobian are stale or a feature is lost;
   after ``recover_after`` states with a feature lost it goes back to the last pose where
-  every feature was measured (status ``recovering``, see :mod:`sensorimotor.servo`).
+  every feature was measured (status ``recovering``, see :mod:`sensorimotor.servo`);
+  pinned at a workspace bound without progress, it probes inwards (``probe_after``).
 """
 
 from __future__ import annotations
@@ -61,6 +62,10 @@ class ControllerSettings:
     recover_after : int
         Robot states with a feature lost before the robot goes back to the last pose
         where every feature was measured (0: hold until it comes back).
+    probe_after, probe_fraction : int, float
+        Actions pinned at a workspace bound without progress before one probe inwards,
+        and its step as a fraction of the box (0: never probe; see
+        :mod:`sensorimotor.servo`).
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
@@ -74,6 +79,8 @@ class ControllerSettings:
     lockstep_wait: float = 0.5
     realtime_wait: float = 0.02
     recover_after: int = 10
+    probe_after: int = 10
+    probe_fraction: float = 0.05
 
     def __post_init__(self):
         if self.scene not in SCENE_DEFAULTS:
@@ -94,6 +101,8 @@ class ControllerService:
             stale_after=s.stale_after,
             converged_fraction=s.converged_fraction,
             recover_after=s.recover_after,
+            probe_after=s.probe_after,
+            probe_fraction=s.probe_fraction,
         )
         self.ep = Endpoints(session)
         self.seq = 0

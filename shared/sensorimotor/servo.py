@@ -26,10 +26,13 @@ Status, as ``controller/state`` reports it:
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
-beyond: the interface clips that part of u to nothing.  The law itself is not changed
-there: a robot pinned at a bound by a wrong-signed column of Â learns nothing about
-that column, which no longer moves, and re-solving the law over the free coordinates
-alone (an active set) was tried and got such a robot out no more often.
+beyond: the interface clips that part of u to nothing.  Pinned there, Â's column for
+that coordinate is never corrected (the coordinate does not move), and a wrong-signed
+one keeps the robot pinned for good.  So after ``probe_after`` actions in a row pinned
+without the error falling 1% below its best, one action probes instead: each pinned
+coordinate steps inwards by ``probe_fraction`` of its box width, the others stay, and
+the estimator sees that column at work.  (Re-solving the law over the free coordinates
+alone, an active set, was tried too: it got a robot out of that corner no more often.)
 """
 
 from __future__ import annotations
@@ -78,6 +81,11 @@ class Servo:
         Robot states with a feature lost before going back to the last pose where all
         were measured (module notes); 0 holds instead.  (With 30% dropout, 10 losses in
         a row come once in ~170 000 states.)
+    probe_after : int
+        Actions pinned at a workspace bound, the error not improving, before a probe
+        inwards (module notes); 0 never probes.
+    probe_fraction : float
+        The probe's step, as a fraction of the coordinate's box width.
     """
 
     def __init__(
@@ -90,6 +98,8 @@ class Servo:
         stale_after: float = 1.0,
         converged_fraction: float = 0.05,
         recover_after: int = 10,
+        probe_after: int = 10,
+        probe_fraction: float = 0.05,
         clock=time.monotonic,
     ):
         if scene not in SCENE_DEFAULTS:
@@ -105,10 +115,21 @@ class Servo:
         self.A_wall: float | None = None
         self.A_method: str | None = None
         self.counts = dict.fromkeys(
-            ("commands", "holds", "recovering", "rejected_targets", "rejected_jacobians", "errors"),
+            (
+                "commands",
+                "holds",
+                "recovering",
+                "probes",
+                "rejected_targets",
+                "rejected_jacobians",
+                "errors",
+            ),
             0,
         )
         self.recover_after = check.count("recover_after", recover_after)
+        self.probe_after = check.count("probe_after", probe_after)
+        self.probe_fraction = _positive("probe_fraction", probe_fraction)
+        self._pinned_for, self._pinned_best = 0, np.inf
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
         self.at_bounds: dict[str, str] = {}  # at a bound u pushes beyond: "lower"/"upper"
@@ -256,6 +277,8 @@ class Servo:
         # so that noise at the threshold does not flap the status)
         bound = self.converged_fraction * max(self.e0_norm, 1e-300)
         done = norm <= (2.0 * bound if self.status == "converged" else bound)
+        if self._pinned(norm, done):
+            return self._probe(at)
         self.status = "converged" if done else "converging"
         self.reason = f"at a workspace bound that u pushes beyond (clipped): {at}" if at else None
         self.counts["commands"] += 1
@@ -289,6 +312,31 @@ class Servo:
         self.last_u = back
         return back, self.status
 
+    def _pinned(self, norm: float, done: bool) -> bool:
+        """Count the actions pinned at a bound with the error not falling 1% below its
+        best; True when there have been ``probe_after`` of them in a row."""
+        if not self.at_bounds or done or not self.probe_after:
+            self._pinned_for, self._pinned_best = 0, np.inf
+        elif norm < 0.99 * self._pinned_best:
+            self._pinned_best = norm
+        else:
+            self._pinned_for += 1
+        return self._pinned_for >= self.probe_after > 0
+
+    def _probe(self, at: str):
+        """One step inwards on each pinned coordinate, ``probe_fraction`` of its box."""
+        lo, hi = self.bounds
+        u = np.zeros(self.n)
+        for name, side in self.at_bounds.items():
+            j = self.task.index(name)
+            u[j] = self.probe_fraction * (hi[j] - lo[j]) * (-1.0 if side == "upper" else 1.0)
+        self._pinned_for, self._pinned_best = 0, np.inf
+        self.status = "converging"
+        self.reason = f"pinned at a workspace bound: probing inwards on {at}"
+        self.counts["probes"] += 1
+        self.last_u = u
+        return u, self.status
+
     def _hold(self, u, status, reason):
         self.status, self.reason = status, reason
         self.counts["holds"] += 1
@@ -313,6 +361,7 @@ class Servo:
             "converged_fraction": self.converged_fraction,
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
+            "probe_after": self.probe_after,
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),
             "jacobian_method": self.A_method,

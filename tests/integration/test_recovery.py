@@ -1,5 +1,6 @@
-"""Recovery from a lost feature, on the real ultrasound scene and sensors, in one process
-(:class:`sensorimotor.loop.Loop`: the same Fusion and Servo the services run)."""
+"""Recovery from a lost feature and from a workspace bound, on the real scenes and
+sensors, in one process (:class:`sensorimotor.loop.Loop`: the same Fusion and Servo the
+services run)."""
 
 import numpy as np
 
@@ -30,3 +31,37 @@ def test_the_probe_pushed_out_of_the_image_slice_comes_back_and_reconverges():
         # Converged again: as close as before the jog (the median, as noise on μ is 1 px).
         assert np.median(last) <= max(2 * settled, 0.05 * loop.errors[0])
         assert abs(loop.scene.x_target[1] - good[1]) < 1e-3
+
+
+def _pinned_beam(probe_after: int) -> Loop:
+    """The beam with Â's pitch column wrong-signed and doubled, driven first to the
+    corner where pz and pitch are at their upper bounds: a law that believes more pitch
+    helps pushes it further into the corner, where its column never moves to be learned."""
+    from sensorimotor.scenes import make_scene
+
+    A0 = make_scene("beam").ground_truth_jacobian()
+    A0[:, 3] *= -2.0
+    loop = Loop(
+        "beam",
+        ["camera"],
+        method="kalman",
+        A0=A0,
+        servo={"target": [-5.0, -0.2], "probe_after": probe_after},
+    )
+    for _ in range(40):
+        loop.scene.command(np.array([0.0, 0.0, 0.01, 0.04]))
+        loop.scene.step()
+    _, hi = loop.scene.workspace_bounds()
+    assert loop.scene.x_target[2] == hi[2] and loop.scene.x_target[3] == hi[3]
+    return loop
+
+
+def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
+    with _pinned_beam(probe_after=0) as stuck:  # never probes: pinned for good
+        errors = stuck.run(400)
+        assert errors[-1] > 0.5 * stuck.servo.e0_norm
+        assert "pitch" in stuck.servo.report()["at_bounds"]
+    with _pinned_beam(probe_after=10) as loop:
+        errors = loop.run(400)
+        assert errors[-1] <= 0.05 * loop.servo.e0_norm
+        assert loop.servo.counts["probes"] >= 1

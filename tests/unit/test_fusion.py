@@ -343,3 +343,58 @@ def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
     assert s.report()["at_bounds"] == {} and s.reason is None
     with pytest.raises(ValueError, match="x_min, x_max: expected x_min <= x_max"):
         s.on_state(x, hi, lo)
+
+
+def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
+    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, probe_after=3, probe_fraction=0.1)
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s.on_jacobian(names, task, A_TRUE)
+    law = motor_action(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4)
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    x = np.zeros(4)
+    x[2] = hi[2] if law[2] > 0 else lo[2]  # pz pinned where the law pushes
+    side = 1.0 if law[2] > 0 else -1.0
+
+    def act(y, seq):
+        s.on_state(x, lo, hi)
+        s.on_features("cam", 0.05 * seq, seq, names, np.array(y))
+        return s.action()
+
+    # the error falls by more than 1% a step: progress, no probe
+    for k, y in enumerate(
+        [[-4.0, -0.2], [-4.2, -0.21], [-4.4, -0.22], [-4.6, -0.23], [-4.8, -0.24]]
+    ):
+        u, st = act(y, k)
+        assert st == "converging" and "probing" not in (s.reason or "")
+    assert s.counts["probes"] == 0
+    # no progress: the 3rd action without the error falling 1% below its best probes
+    us = [act([-4.8, -0.24], 10 + k)[0] for k in range(3)]
+    want = np.zeros(4)
+    want[2] = -side * 0.1 * (hi[2] - lo[2])  # inwards, a tenth of the box, nothing else
+    np.testing.assert_allclose(us[-1], want)
+    where = f"pz ({'upper' if side > 0 else 'lower'})"
+    assert s.counts["probes"] == 1
+    assert s.reason == f"pinned at a workspace bound: probing inwards on {where}"
+    # and the count starts again: the next action is the law
+    u, _ = act([-4.8, -0.24], 20)
+    np.testing.assert_allclose(u, motor_action(A_TRUE, [-4.8, -0.24], [-6.0, -0.3], 0.4))
+
+
+def test_no_probe_when_converged_or_disabled():
+    # disabled, pinned far from the target; enabled, pinned but within 5% of ‖e0‖ = 2
+    for kw, y in (({"probe_after": 0}, [-4.0, -0.2]), ({"probe_after": 2}, [-5.95, -0.298])):
+        s, _ = servo(target=[-6.0, -0.3], limit=None, **kw)
+        names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+        s.on_jacobian(names, task, A_TRUE)
+        s.on_features("cam", 0.0, 0, names, np.array([-4.0, -0.2]))  # e0
+        s.action()
+        u = motor_action(A_TRUE, y, [-6.0, -0.3], 0.3)
+        x = np.where(u > 0, 1.0, -1.0)  # every coordinate pinned where the law pushes
+        for k in range(6):
+            s.on_state(x, -np.ones(4), np.ones(4))
+            s.on_features("cam", 0.05 * k, k + 1, names, np.array(y))
+            s.action()
+            assert len(s.at_bounds) == 4  # pinned in every coordinate, all along
+        assert s.counts["probes"] == 0
+    with pytest.raises(ValueError, match="probe_fraction: expected a number > 0"):
+        servo(probe_fraction=0)
