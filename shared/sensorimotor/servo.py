@@ -28,8 +28,8 @@ At the position interface's workspace bounds (when the robot states them), ``rea
 and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
 beyond: the interface clips that part of u to nothing.  Pinned there, Â's column for
 that coordinate is never corrected (the coordinate does not move), and a wrong-signed
-one keeps the robot pinned for good.  So after ``probe_after`` actions in a row pinned
-without the error falling 1% below its best, one action probes instead: each pinned
+one keeps the robot pinned for good.  So once ``probe_after`` actions of one stay at
+the bound have not brought the error 1% below its best, one action probes: each pinned
 coordinate steps inwards by ``probe_fraction`` of its box width, the others stay, and
 the estimator sees that column at work.  (Re-solving the law over the free coordinates
 alone, an active set, was tried too: it got a robot out of that corner no more often.)
@@ -313,8 +313,9 @@ class Servo:
         return back, self.status
 
     def _pinned(self, norm: float, done: bool) -> bool:
-        """Count the actions pinned at a bound with the error not falling 1% below its
-        best; True when there have been ``probe_after`` of them in a row."""
+        """Count, over one stay pinned at a bound (it ends when nothing is pinned, or at
+        convergence), the actions that did not bring the error 1% below its best; True
+        at the ``probe_after``-th."""
         if not self.at_bounds or done or not self.probe_after:
             self._pinned_for, self._pinned_best = 0, np.inf
         elif norm < 0.99 * self._pinned_best:
