@@ -90,13 +90,15 @@ class Sim:
         self._world_payload = b""
         # What never changes is packed once (see messages.Encoder): this runs every period.
         sc = self.scene
+        x_min, x_max = sc.workspace_bounds()
         self._encode_state = Encoder(
             "robot_state",
             self.source,
             scene=sc.name,
             mode=settings.mode,
             names=list(sc.task_names),
-            **dict(zip(("x_min", "x_max"), sc.workspace_bounds(), strict=True)),
+            x_min=x_min,
+            x_max=x_max,
         )
         self._encode_world = Encoder("world_state", self.source, scene=sc.name, model=sc.model_hash)
 

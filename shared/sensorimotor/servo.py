@@ -206,7 +206,9 @@ class Servo:
         the box its position interface keeps it in, when it states one."""
         x = check.vector("x", x, self.n).copy()
         bounds = None
-        if x_min is not None and x_max is not None:
+        if (x_min is None) != (x_max is None):
+            raise ValueError("x_min, x_max: expected both or neither")
+        if x_min is not None:
             lo, hi = check.vector("x_min", x_min, self.n), check.vector("x_max", x_max, self.n)
             if not np.all(lo <= hi):
                 raise ValueError(f"x_min, x_max: expected x_min <= x_max, got {lo} and {hi}")

@@ -343,6 +343,8 @@ def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
     assert s.report()["at_bounds"] == {} and s.reason is None
     with pytest.raises(ValueError, match="x_min, x_max: expected x_min <= x_max"):
         s.on_state(x, hi, lo)
+    with pytest.raises(ValueError, match="x_min, x_max: expected both or neither"):
+        s.on_state(x, lo)
 
 
 def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
