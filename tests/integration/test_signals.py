@@ -10,9 +10,13 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
+
+from tests.integration.conftest import ROOT
 
 pytestmark = pytest.mark.integration
 
@@ -88,11 +92,6 @@ def test_the_sim_loop_still_sees_its_stop_under_a_storm_of_signals(procs, mode):
     """The loop's waits return on time however often signals interrupt them (a lockstep
     sim waiting on a SimpleQueue blocked for good after one that landed near the
     wait's deadline, and a SIGTERM then never stopped it)."""
-    import subprocess
-    import sys
-
-    from tests.integration.conftest import ROOT
-
     out = subprocess.run(
         [sys.executable, "-c", STORM, procs.robot, procs.endpoint, mode],
         cwd=ROOT,

@@ -19,11 +19,11 @@ print("finished", flush=True)
 """
 
 
-def _sigterm(hang: str):
-    """Run STUCK with ``hang`` as its shutdown, SIGTERM it once ready: (returncode,
-    stdout, stderr, seconds from the signal to the end)."""
+def _sigterm(script: str):
+    """Run ``script``, SIGTERM it once it prints "ready": (returncode, stdout, stderr,
+    seconds from the signal to the end)."""
     p = subprocess.Popen(
-        [sys.executable, "-c", STUCK.format(hang=hang)],
+        [sys.executable, "-c", script],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -48,7 +48,7 @@ def _sigterm(hang: str):
     ],
 )
 def test_a_stuck_shutdown_still_ends_soon_after_the_grace(hang):
-    code, out, err, took = _sigterm(hang)
+    code, out, err, took = _sigterm(STUCK.format(hang=hang))
     assert code == 1, err
     assert "stopping" in out and "finished" not in out
     assert took < 15  # grace 1 s, backstop 2 s later; generous for a loaded machine
@@ -66,7 +66,7 @@ HANG_AT_EXIT = (
 def test_a_hang_after_finalisation_is_ended_by_the_kernel():
     """faulthandler's watchdog is cancelled during finalisation; only the interval
     timer's SIGALRM (grace + 4 s) is left to end the process."""
-    code, out, err, took = _sigterm(HANG_AT_EXIT)
+    code, out, err, took = _sigterm(STUCK.format(hang=HANG_AT_EXIT))
     assert "finished" in out  # the shutdown itself went through
     assert code == -signal.SIGALRM, err
     assert took < 15  # 5 s, generous for a loaded machine
@@ -117,13 +117,6 @@ with StopSignal(grace=1.0) as stop:
 def test_the_stop_does_not_need_the_main_thread():
     """A main thread stuck for good in a call that releases the GIL never runs a Python
     signal handler; the stop is still taken (its grace timer ends the process)."""
-    p = subprocess.Popen([sys.executable, "-c", STUCK_BEFORE], stdout=subprocess.PIPE, text=True)
-    try:
-        assert p.stdout.readline().strip() == "ready"
-        t0 = time.monotonic()
-        p.send_signal(signal.SIGTERM)
-        p.wait(timeout=30)
-    finally:
-        p.kill()
-    assert p.returncode == 1
-    assert time.monotonic() - t0 < 15  # grace 1 s
+    code, _, err, took = _sigterm(STUCK_BEFORE)
+    assert code == 1, err
+    assert took < 15  # grace 1 s
