@@ -175,21 +175,22 @@ def run_and_exit(main: Callable[[], int | str | None]) -> NoReturn:
     alive, and a hang there is past faulthandler's watchdog (cancelled during it): one
     way a service could outlive a SIGKILLed ``sensorimotor up`` for good, as one did
     by 20 s in CI (not reproduced here).  Skipping finalisation rules that way out."""
+    message = None  # for stderr
     try:
         code = main()
     except SystemExit as exc:
         code = exc.code
     except BaseException:  # an unexpected error: its traceback, then code 1
-        traceback.print_exc()
-        code = 1
+        message, code = traceback.format_exc(), 1
     if isinstance(code, str):
-        print(code, file=sys.stderr)
-        code = 1
+        message, code = code + "\n", 1
     logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
+    for stream, text in ((sys.stdout, None), (sys.stderr, message)):
+        try:  # (neither may fail: a pipe whose reader died with `up` must not stop the exit)
+            if text:
+                stream.write(text)
             stream.flush()
-        except (OSError, ValueError):  # a pipe whose reader died with `up`
+        except (OSError, ValueError):
             pass
     os._exit(0 if code is None else int(code))
 

@@ -120,3 +120,20 @@ def test_the_stop_does_not_need_the_main_thread():
     code, _, err, took = _sigterm(STUCK_BEFORE)
     assert code == 1, err
     assert took < 15  # grace 1 s
+
+
+def test_run_and_exit_ends_with_its_code_when_both_streams_are_broken_pipes():
+    """`up` died: writing the message, or flushing, fails; the process still ends at
+    once with its code, not through finalisation (whose exit handler here hangs)."""
+    script = (
+        f"{HANG_AT_EXIT}\n"
+        "import os\n"
+        "r, w = os.pipe(); os.close(r); os.dup2(w, 1); os.dup2(w, 2)\n"  # no reader left
+        "from sensorimotor.bus import run_and_exit\n"
+        "def main():\n"
+        "    print('lost')\n"
+        "    return 'sim: bad scene'\n"
+        "run_and_exit(main)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=30)
+    assert out.returncode == 1 and out.stderr == b""  # no traceback of a BrokenPipeError
