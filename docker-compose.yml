@@ -44,7 +44,7 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tcp/127.0.0.1:7447\"]",
-             "python", "-m", "sensorimotor.health", "router"]
+             "python", "-m", "sensorimotor.transport.health", "router"]
     networks: [bus]
 
   sim:
@@ -58,7 +58,7 @@ services:
     command: ["python", "-m", "services.sim.main", "--mode", "${MODE:-realtime}"]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "sim"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "sim"]
 
   camera:
     <<: *service
@@ -68,7 +68,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "camera"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "camera"]
 
   force:
     <<: *service
@@ -77,7 +77,7 @@ services:
     profiles: [ultrasound]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "force"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "force"]
 
   ultrasound:
     <<: *service
@@ -85,7 +85,7 @@ services:
     profiles: [ultrasound]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "ultrasound"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "ultrasound"]
 
   tracker:
     <<: *service
@@ -94,7 +94,7 @@ services:
     profiles: [alt]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "tracker"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "tracker"]
 
   estimator:
     <<: *service
@@ -104,7 +104,7 @@ services:
       - estimator-data:/data
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "estimator"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "estimator"]
 
   controller:
     <<: *service
@@ -114,7 +114,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "controller"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "controller"]
 
 volumes:
   estimator-data:

@@ -24,7 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from sensorimotor.loop import world_state  # noqa: E402
+from sensorimotor.logic.loop import world_state  # noqa: E402
 from sensorimotor.perception import depth as depthcam  # noqa: E402
 from sensorimotor.scenes import make_scene  # noqa: E402
 from sensorimotor.sensors import SensorSpec, make_sensor  # noqa: E402

@@ -29,8 +29,8 @@ from _common import progress, table, write
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from sensorimotor.fusion import SCENE_DEFAULTS  # noqa: E402
-from sensorimotor.loop import steps_to_within  # noqa: E402
+from sensorimotor.logic.fusion import SCENE_DEFAULTS  # noqa: E402
+from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, encode  # noqa: E402
 from tests.integration.conftest import Procs, wait_for  # noqa: E402
 

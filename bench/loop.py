@@ -27,7 +27,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from sensorimotor.loop import Loop  # noqa: E402
+from sensorimotor.logic.loop import Loop  # noqa: E402
 from sensorimotor.sensors import SensorSpec  # noqa: E402
 
 

@@ -42,7 +42,7 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tcp/127.0.0.1:7447\"]",
-             "python", "-m", "sensorimotor.health", "router"]
+             "python", "-m", "sensorimotor.transport.health", "router"]
 
   estimator:
     <<: *service
@@ -52,14 +52,14 @@ services:
       - estimator-data:/data
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "estimator"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "estimator"]
 
   controller:
     <<: *service
     command: ["python", "-m", "services.controller.main"]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "controller"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "controller"]
 
 volumes:
   estimator-data:

@@ -38,21 +38,21 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tcp/127.0.0.1:7447\"]",
-             "python", "-m", "sensorimotor.health", "router"]
+             "python", "-m", "sensorimotor.transport.health", "router"]
 
   sim:
     <<: *service
     command: ["python", "-m", "services.sim.main", "--mode", "${MODE:-realtime}"]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "sim"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "sim"]
 
   camera:
     <<: *service
     command: ["python", "-m", "services.camera.main"]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "camera"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "camera"]
 
   force:
     <<: *service
@@ -60,7 +60,7 @@ services:
     profiles: [ultrasound]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "force"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "force"]
 
   ultrasound:
     <<: *service
@@ -68,4 +68,4 @@ services:
     profiles: [ultrasound]
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "sensorimotor.health", "ultrasound"]
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "ultrasound"]

@@ -1,11 +1,11 @@
-"""The camera sensor service: see :mod:`sensorimotor.sensor_service` and
+"""The camera sensor service: see :mod:`services.sensor.main` and
 :class:`sensorimotor.sensors.Camera`.
 
     python -m services.camera.main --scene beam --connect tcp/127.0.0.1:7447
 """
 
-from sensorimotor.bus import run_and_exit
-from sensorimotor.sensor_service import main
+from sensorimotor.transport.bus import run_and_exit
+from services.sensor.main import main
 
 if __name__ == "__main__":
     run_and_exit(lambda: main("camera"))

@@ -14,7 +14,7 @@
 - ``controller/control``: ``{"gain": .., "limit": .., "damping": ..}`` at run time;
 - holds (commands zero) when features or the Jacobian are stale or a feature is lost;
   after ``recover_after`` states with a feature lost it goes back to the last pose where
-  every feature was measured (status ``recovering``, see :mod:`sensorimotor.servo`);
+  every feature was measured (status ``recovering``, see :mod:`sensorimotor.logic.servo`);
   pinned at a workspace bound without progress, it probes inwards (``probe_after``).
 """
 
@@ -29,13 +29,13 @@ import numpy as np
 import zenoh
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog, run_and_exit
 from sensorimotor.config import BusSettings
-from sensorimotor.fusion import SCENE_DEFAULTS
 from sensorimotor.keys import Keys
+from sensorimotor.logic.fusion import SCENE_DEFAULTS
+from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import decode, encode, parse_request
-from sensorimotor.service import Endpoints, answer, request_of, serve
-from sensorimotor.servo import Servo
+from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
+from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 log = logging.getLogger("controller")
 
@@ -65,7 +65,7 @@ class ControllerSettings:
     probe_after, probe_fraction : int, float
         Actions pinned at a workspace bound without progress before one probe inwards,
         and its step as a fraction of the box (0: never probe; see
-        :mod:`sensorimotor.servo`).
+        :mod:`sensorimotor.logic.servo`).
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)

@@ -4,7 +4,7 @@
     python -m services.estimator.main --scene ultrasound --snapshot /data/estimator.msgpack
 
 - subscribes to ``sensors/*/features`` and ``robot/state``; pairs them by sim time
-  (``state_seq``) in :class:`sensorimotor.fusion.Fusion`;
+  (``state_seq``) in :class:`sensorimotor.logic.fusion.Fusion`;
 - publishes ``estimator/jacobian`` on every update (and a heartbeat while idle);
 - answers ``estimator/state`` (msgpack, ``?format=json``) and ``estimator/control``:
   ``{"op": "reset"}``, ``{"op": "switch", "method": "broyden", "params": {...}}``,
@@ -24,13 +24,13 @@ from typing import Any
 import zenoh
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
-from sensorimotor.fusion import METHODS, SCENE_DEFAULTS, FeatureSample, Fusion
 from sensorimotor.keys import Keys
+from sensorimotor.logic.fusion import METHODS, SCENE_DEFAULTS, FeatureSample, Fusion
 from sensorimotor.messages import MessageError, decode, encode, parse_request
-from sensorimotor.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
+from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 log = logging.getLogger("estimator")
 

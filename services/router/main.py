@@ -13,9 +13,9 @@ import dataclasses
 import logging
 
 from sensorimotor import config
-from sensorimotor.bus import StopSignal, open_session, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
+from sensorimotor.transport.bus import StopSignal, open_session, run_and_exit
 
 log = logging.getLogger("router")
 

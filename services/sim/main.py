@@ -26,12 +26,12 @@ import queue
 import time
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog, StopSignal, open_session, run_and_exit
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, decode, parse_request
 from sensorimotor.scenes import SCENES, make_scene
-from sensorimotor.service import Watchdog, answer
+from sensorimotor.transport.bus import RateLimitedLog, StopSignal, open_session, run_and_exit
+from sensorimotor.transport.service import Watchdog, answer
 
 log = logging.getLogger("sim")
 MODES = ("lockstep", "realtime")

@@ -230,8 +230,8 @@ def cmd_up(a: argparse.Namespace) -> int:
 # ------------------------------------------------------------- bus commands
 def _client(a):
     """A plain client session to the router (multicast scouting off)."""
-    from sensorimotor.bus import open_session
     from sensorimotor.config import BusSettings
+    from sensorimotor.transport.bus import open_session
 
     return open_session(BusSettings(robot=a.robot, connect=[a.router], connect_timeout=5.0))
 

@@ -15,31 +15,10 @@ from __future__ import annotations
 import numpy as np
 
 from sensorimotor import _validate as check
+from sensorimotor.maths import sat
 
 #: Smallest singular value, relative to the largest, below which Â counts as singular.
 SINGULAR_RCOND = 1e-10
-
-
-def sat(v, limit: float | None) -> np.ndarray:
-    """Scale ``v`` down so that ``max|vᵢ| <= limit``, keeping its direction.
-
-    Parameters
-    ----------
-    v : array_like, shape (k,)
-    limit : float or None
-        Bound on the largest component; ``None`` returns ``v`` unchanged.
-
-    Returns
-    -------
-    ndarray, shape (k,)
-    """
-    v = check.vector("v", v)
-    if limit is None:
-        return v
-    limit = check.scalar("limit", limit, strict=True)
-    peak = np.abs(v).max(initial=0.0)
-    # Scale the whole vector, not each component, so the direction is kept.
-    return v * (limit / peak) if peak > limit else v
 
 
 def motor_action(A, y, y_star, gain: float, limit: float | None = None, damping: float = 0.0):

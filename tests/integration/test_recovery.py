@@ -1,10 +1,10 @@
 """Recovery from a lost feature and from a workspace bound, on the real scenes and
-sensors, in one process (:class:`sensorimotor.loop.Loop`: the same Fusion and Servo the
+sensors, in one process (:class:`sensorimotor.logic.loop.Loop`: the same Fusion and Servo the
 services run)."""
 
 import numpy as np
 
-from sensorimotor.loop import Loop
+from sensorimotor.logic.loop import Loop
 
 
 def test_the_probe_pushed_out_of_the_image_slice_comes_back_and_reconverges():

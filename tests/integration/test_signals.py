@@ -63,7 +63,7 @@ def test_sigterm_on_a_zenoh_thread_still_stops_the_service(procs, service, args,
 
 STORM = r"""
 import os, signal, sys, threading, time
-from sensorimotor.bus import open_session
+from sensorimotor.transport.bus import open_session
 from services.sim.main import Sim, parse
 
 settings = parse(["--robot", sys.argv[1], "--connect", sys.argv[2], "--mode", sys.argv[3]])

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from sensorimotor.control import motor_action, sat
+from sensorimotor.control import motor_action
+from sensorimotor.maths import sat
 
 RNG = np.random.default_rng(7)
 

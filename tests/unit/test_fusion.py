@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from sensorimotor.control import motor_action
-from sensorimotor.fusion import SCENE_DEFAULTS, FeatureSample, Fusion
+from sensorimotor.logic.fusion import SCENE_DEFAULTS, FeatureSample, Fusion
+from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import reply_payload
-from sensorimotor.servo import Servo
 
 #: A linear "beam": y = A x (m = 2, n = 4), of the size of the real one's Jacobian.
 A_TRUE = np.array([[-250.0, 2.0, -10.0, 4.0], [5.0, 0.5, 2.0, -1.2]])

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from sensorimotor.maths import rotmat, rotvec
 from sensorimotor.perception import NoMeasurement, curvature_and_angle
-from sensorimotor.scenes import BeamScene, UltrasoundScene, make_scene, rotmat, rotvec
+from sensorimotor.scenes import BeamScene, UltrasoundScene, make_scene
 
 #: Tracking tolerance of the position interface after one control period: position (m)
 #: and angle (rad).  The beam pushes back on the gripper; the tissue on the probe.

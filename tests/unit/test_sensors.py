@@ -11,9 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from sensorimotor.loop import world_state
+from sensorimotor.logic.loop import world_state
+from sensorimotor.maths import rotmat
 from sensorimotor.perception.shape import curvature_and_angle
-from sensorimotor.scenes import make_scene, rotmat
+from sensorimotor.scenes import make_scene
 from sensorimotor.sensors import IncompatibleWorld, SensorSpec, make_sensor
 
 

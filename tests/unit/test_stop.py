@@ -9,7 +9,7 @@ import pytest
 
 STUCK = r"""
 import re, sys
-from sensorimotor.bus import StopSignal
+from sensorimotor.transport.bus import StopSignal
 with StopSignal(grace=1.0) as stop:
     print("ready", flush=True)
     stop.wait()
@@ -79,7 +79,7 @@ def test_a_hang_after_finalisation_is_ended_by_the_kernel():
 def test_run_and_exit_skips_finalisation_but_not_the_output(result, code, stderr):
     script = (
         f"{HANG_AT_EXIT}\n"
-        "from sensorimotor.bus import run_and_exit\n"
+        "from sensorimotor.transport.bus import run_and_exit\n"
         "def main():\n"
         "    print('written, not flushed')\n"  # a pipe: block-buffered
         f"    return {result!r}\n"
@@ -93,7 +93,7 @@ def test_run_and_exit_skips_finalisation_but_not_the_output(result, code, stderr
 
 def test_run_and_exit_reports_an_unexpected_error_with_code_1():
     script = (
-        "from sensorimotor.bus import run_and_exit\n"
+        "from sensorimotor.transport.bus import run_and_exit\n"
         "def main():\n"
         "    raise RuntimeError('boom')\n"
         "run_and_exit(main)\n"
@@ -105,7 +105,7 @@ def test_run_and_exit_reports_an_unexpected_error_with_code_1():
 
 STUCK_BEFORE = r"""
 import signal, threading
-from sensorimotor.bus import StopSignal
+from sensorimotor.transport.bus import StopSignal
 with StopSignal(grace=1.0) as stop:
     # The kernel must hand SIGTERM to another thread, and the main thread never wakes.
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
@@ -129,7 +129,7 @@ def test_run_and_exit_ends_with_its_code_when_both_streams_are_broken_pipes():
         f"{HANG_AT_EXIT}\n"
         "import os\n"
         "r, w = os.pipe(); os.close(r); os.dup2(w, 1); os.dup2(w, 2)\n"  # no reader left
-        "from sensorimotor.bus import run_and_exit\n"
+        "from sensorimotor.transport.bus import run_and_exit\n"
         "def main():\n"
         "    print('lost')\n"
         "    return 'sim: bad scene'\n"

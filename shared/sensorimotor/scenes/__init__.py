@@ -23,32 +23,11 @@ import mujoco
 import numpy as np
 
 from sensorimotor import _validate as check
-from sensorimotor.control import sat
+from sensorimotor.maths import rotvec, sat
 from sensorimotor.perception import probe as probe_features
 from sensorimotor.perception.shape import curvature_and_angle
 
 HERE = Path(__file__).resolve().parent
-
-
-def rotvec(R: np.ndarray) -> np.ndarray:
-    """The rotation vector (axis · angle) of a rotation matrix, shape (3,)."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).ravel())
-    v = np.empty(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def rotmat(v) -> np.ndarray:
-    """The rotation matrix of a rotation vector, shape (3, 3)."""
-    v = np.asarray(v, dtype=float)
-    angle = float(np.linalg.norm(v))
-    q = np.array([1.0, 0.0, 0.0, 0.0])
-    if angle > 0:
-        mujoco.mju_axisAngle2Quat(q, v / angle, angle)
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, q)
-    return R.reshape(3, 3)
 
 
 @dataclass

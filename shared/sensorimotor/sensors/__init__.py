@@ -33,10 +33,11 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from sensorimotor.maths import quat2mat, rotmat
 from sensorimotor.perception import depth as depthcam
 from sensorimotor.perception import probe as probe_features
 from sensorimotor.perception.shape import NoMeasurement, curvature_and_angle, fit_backbone
-from sensorimotor.scenes import Scene, make_scene, rotmat
+from sensorimotor.scenes import Scene, make_scene
 
 
 class IncompatibleWorld(ValueError):  # noqa: N818 (as NoMeasurement)
@@ -323,7 +324,7 @@ def _pose(request: dict[str, Any], pos0: np.ndarray, quat0: np.ndarray):
         if "about" in request:
             c = _vec("about", request["about"], 3)
             pos = c + Q @ (pos - c)
-        R = Q @ _quat2mat(quat)
+        R = Q @ quat2mat(quat)
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, R.ravel())
     elif "about" in request:
@@ -339,12 +340,6 @@ def _vec(name: str, value, size: int) -> np.ndarray:
     if v.shape != (size,) or not np.isfinite(v).all():
         raise ValueError(f"{name}: expected {size} finite numbers, got {value!r}")
     return v
-
-
-def _quat2mat(q: np.ndarray) -> np.ndarray:
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, q)
-    return R.reshape(3, 3)
 
 
 class _Extrinsics:
@@ -406,7 +401,7 @@ class _Extrinsics:
         or believed (calibration)."""
         if believed:
             pos, quat = self.believed
-            return _quat2mat(quat), pos
+            return quat2mat(quat), pos
         d = self.mirror.scene.data
         return d.cam_xmat[self._cam].reshape(3, 3).copy(), d.cam_xpos[self._cam].copy()
 

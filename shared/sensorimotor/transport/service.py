@@ -22,10 +22,10 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from sensorimotor.bus import StopSignal, open_session
 from sensorimotor.messages import MessageError, parse_request, query_format, reply_payload
+from sensorimotor.transport.bus import StopSignal, open_session
 
-log = logging.getLogger("sensorimotor.service")
+log = logging.getLogger("sensorimotor.transport.service")
 
 
 class Endpoints:

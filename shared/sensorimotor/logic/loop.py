@@ -1,7 +1,7 @@
 """The whole closed loop in one process, with no zenoh: scene, sensors, fusion, servo.
 
 The services run exactly these pieces (a sensor's :meth:`~sensorimotor.sensors.Sensor.
-sample`, :class:`~sensorimotor.fusion.Fusion`, :class:`~sensorimotor.servo.Servo`) with
+sample`, :class:`~sensorimotor.logic.fusion.Fusion`, :class:`~sensorimotor.logic.servo.Servo`) with
 Zenoh between them; this runs them in lockstep with the messages encoded and decoded as
 on the bus, for tests and benchmarks that must be deterministic::
 
@@ -16,11 +16,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sensorimotor.fusion import FeatureSample, Fusion
+from sensorimotor.logic.fusion import FeatureSample, Fusion
+from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import decode, encode
 from sensorimotor.scenes import make_scene
 from sensorimotor.sensors import SensorSpec, make_sensor
-from sensorimotor.servo import Servo
 
 
 def world_state(scene, seq: int, source: str = "loop", **override):
@@ -60,11 +60,11 @@ class Loop:
     scene : str
     sensors : list of str or (kind, SensorSpec, options)
         Sensor kinds (default specs, seeded by position) or full specifications.
-    method, params : as :class:`~sensorimotor.fusion.Fusion`; or ``method="oracle"``: the
+    method, params : as :class:`~sensorimotor.logic.fusion.Fusion`; or ``method="oracle"``: the
         controller is fed the scene's true Jacobian (finite differences) every step, the
         baseline of the benchmarks.
     servo : dict
-        Keyword arguments of :class:`~sensorimotor.servo.Servo` (target, gain, ...).
+        Keyword arguments of :class:`~sensorimotor.logic.servo.Servo` (target, gain, ...).
     """
 
     def __init__(self, scene: str, sensors, method="kalman", params=None, servo=None, A0=None):

@@ -44,8 +44,9 @@ from typing import Any
 import numpy as np
 
 from sensorimotor import _validate as check
-from sensorimotor.control import motor_action, sat
-from sensorimotor.fusion import SCENE_DEFAULTS
+from sensorimotor.control import motor_action
+from sensorimotor.logic.fusion import SCENE_DEFAULTS
+from sensorimotor.maths import sat
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Container healthcheck: is this service's liveliness token visible at the router?
 
-    python -m sensorimotor.health estimator      # exit 0: alive; 1: not (or no router)
+    python -m sensorimotor.transport.health estimator      # exit 0: alive; 1: not (or no router)
 
 It opens its own client session to the router the service uses (the same settings:
 SENSORIMOTOR_BUS_CONNECT, SENSORIMOTOR_BUS_ROBOT) and asks for ``alive/<service>``, so a
@@ -14,9 +14,9 @@ import dataclasses
 import sys
 
 from sensorimotor import config
-from sensorimotor.bus import open_session
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
+from sensorimotor.transport.bus import open_session
 
 
 @dataclasses.dataclass
@@ -34,7 +34,7 @@ def alive(service: str, bus: BusSettings, timeout: float = 3.0) -> bool:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print("usage: python -m sensorimotor.health <service>", file=sys.stderr)
+        print("usage: python -m sensorimotor.transport.health <service>", file=sys.stderr)
         return 2
     try:
         bus = config.load(HealthSettings).bus

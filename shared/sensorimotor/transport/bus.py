@@ -21,7 +21,7 @@ import zenoh
 
 from sensorimotor.config import BusSettings
 
-log = logging.getLogger("sensorimotor.bus")
+log = logging.getLogger("sensorimotor.transport.bus")
 
 
 def zenoh_config(bus: BusSettings) -> zenoh.Config:

@@ -26,13 +26,13 @@ import time
 from typing import Any
 
 from sensorimotor import config
-from sensorimotor.bus import RateLimitedLog
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import MessageError, decode, encode
 from sensorimotor.scenes import SCENES
 from sensorimotor.sensors import SensorSpec, make_sensor
-from sensorimotor.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.bus import RateLimitedLog
+from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 
 @dataclasses.dataclass
