@@ -29,17 +29,17 @@ from _common import progress, table, write
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from sensorimotor.logic.fusion import SCENE_DEFAULTS  # noqa: E402
 from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, encode  # noqa: E402
-from tests.integration.conftest import Procs, wait_for  # noqa: E402
+from sensorimotor.scenes import scene_class  # noqa: E402
+from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
 
 SENSORS = {"beam": ["camera"], "ultrasound": ["camera", "force", "ultrasound"]}
 METHODS = ("broyden", "gradient", "kalman", "distributed", "combined", "parametric")
 
 
-class Stack(Procs):
-    """The services as quiet processes (tests' Procs), with the client as ``session``."""
+class Stack(LocalStack):
+    """The services as quiet processes, with the client as ``session``."""
 
     def __init__(self, robot: str):
         super().__init__(robot, quiet=True)
@@ -144,7 +144,7 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
         controller=False,  # started once this client listens: the error from the start
     )
     try:
-        d = SCENE_DEFAULTS[scene]
+        d = scene_class(scene).feature_set()
         target = np.asarray(d.target)
         latest: dict[str, float] = {}
         err: dict[int, float] = {}
@@ -158,8 +158,8 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
             with lock:
                 for n, v in zip(m["names"], m["y"], strict=True):
                     latest[n] = v
-                if all(n in latest for n in d.features):
-                    y = np.array([latest[n] for n in d.features])
+                if all(n in latest for n in d.names):
+                    y = np.array([latest[n] for n in d.names])
                     err[m["state_seq"]] = float(np.linalg.norm(y - target))
 
         subs = [s.session.declare_subscriber(s.key("sensors/*/features"), on_features)]
@@ -185,8 +185,8 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
                             seq=k,
                             source="oracle",
                             method="oracle",
-                            features=list(d.features),
-                            names=list(d.task),
+                            features=list(d.names),
+                            names=list(scene_class(scene).task_names),
                             jacobian=J,
                             updates=k,
                         )

@@ -28,16 +28,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from sensorimotor import config
+from sensorimotor import config, defaults
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
-from sensorimotor.logic.fusion import SCENE_DEFAULTS
 from sensorimotor.logic.servo import Servo
-from sensorimotor.messages import decode, encode, parse_request
+from sensorimotor.messages import Features, decode, encode, parse_request
+from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 log = logging.getLogger("controller")
+_D = defaults.CONTROLLER
 
 
 @dataclasses.dataclass
@@ -51,7 +52,8 @@ class ControllerSettings:
     target : list of float, optional
         y*; default the scene's reachable default target.
     gain, limit, damping : float
-        λ, the saturation of the scaled error (0: none), damped least squares μ.
+        λ, the saturation of the scaled error (none: no saturation), damped least
+        squares μ (:mod:`sensorimotor.defaults` says why 1e-3).
     stale_after : float
         Seconds after which features or the Jacobian are stale (hold).
     converged_fraction : float
@@ -71,20 +73,19 @@ class ControllerSettings:
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
     scene: str = "beam"
     target: list[float] | None = None
-    gain: float = 0.3
-    limit: float = 1.0
-    damping: float = 1e-3
-    stale_after: float = 1.0
-    converged_fraction: float = 0.05
-    lockstep_wait: float = 0.5
-    realtime_wait: float = 0.02
-    recover_after: int = 10
-    probe_after: int = 10
-    probe_fraction: float = 0.05
+    gain: float = _D["gain"]
+    limit: float | None = _D["limit"]
+    damping: float = _D["damping"]
+    stale_after: float = _D["stale_after"]
+    converged_fraction: float = _D["converged_fraction"]
+    lockstep_wait: float = _D["lockstep_wait"]
+    realtime_wait: float = _D["realtime_wait"]
+    recover_after: int = _D["recover_after"]
+    probe_after: int = _D["probe_after"]
+    probe_fraction: float = _D["probe_fraction"]
 
     def __post_init__(self):
-        if self.scene not in SCENE_DEFAULTS:
-            raise ValueError(f"scene: expected one of {sorted(SCENE_DEFAULTS)}, got {self.scene!r}")
+        scene_class(self.scene)  # a known scene, or a ValueError naming it
 
 
 class ControllerService:
@@ -96,7 +97,7 @@ class ControllerService:
             s.scene,
             s.target,
             gain=s.gain,
-            limit=s.limit or None,
+            limit=s.limit,
             damping=s.damping,
             stale_after=s.stale_after,
             converged_fraction=s.converged_fraction,
@@ -136,9 +137,7 @@ class ControllerService:
             msg = decode("features", sample.payload.to_bytes())
         except ValueError as exc:
             return self._reject("features", exc)
-        self.servo.on_features(
-            msg["sensor"], msg.t, msg["state_seq"], msg["names"], msg["y"], msg["reason"]
-        )
+        self.servo.on_features(Features.of(msg))
 
     def on_jacobian(self, sample) -> None:
         try:
@@ -183,15 +182,12 @@ class ControllerService:
         return {"target": self.servo.target.tolist(), "features": self.servo.features}
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
+        """``{"gain": .., "limit": .., "damping": ..}``: what is given changes, what is left
+        out stays; ``"limit": null`` turns the saturation off."""
         unknown = sorted(set(request) - {"gain", "limit", "damping", "op"})
         if unknown:
             raise ValueError(f"{unknown[0]}: not a setting (expected gain, limit, damping)")
-        limit = request.get("limit", "keep")
-        gains = self.servo.set_gains(
-            gain=request.get("gain"),
-            limit=None if limit == 0 else limit,
-            damping=request.get("damping"),
-        )
+        gains = self.servo.set_gains(**{k: v for k, v in request.items() if k != "op"})
         log.info("gains %s", gains)
         return {"ok": True, "gains": gains}
 
@@ -263,10 +259,12 @@ class ControllerService:
 
 
 def parse(argv=None) -> ControllerSettings:
-    ap = config.service_arguments("sensorimotor controller", SCENE_DEFAULTS)
+    ap = config.service_arguments("sensorimotor controller", SCENES)
     ap.add_argument("--target", help="y*, comma-separated")
     ap.add_argument("--gain", type=float)
-    ap.add_argument("--limit", type=float, help="saturation of the scaled error (0: none)")
+    ap.add_argument(
+        "--limit", type=config.number_or_none, help="saturation of the scaled error (none: off)"
+    )
     ap.add_argument("--damping", type=float)
     ap.add_argument("--stale-after", type=float)
     a = ap.parse_args(argv)

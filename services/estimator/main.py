@@ -23,16 +23,18 @@ from typing import Any
 
 import zenoh
 
-from sensorimotor import config
+from sensorimotor import config, defaults
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
-from sensorimotor.logic.fusion import METHODS, SCENE_DEFAULTS, FeatureSample, Fusion
-from sensorimotor.messages import MessageError, decode, encode, parse_request
+from sensorimotor.logic.fusion import METHODS, Fusion
+from sensorimotor.messages import Features, MessageError, decode, encode, parse_request
+from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 log = logging.getLogger("estimator")
+_D = defaults.ESTIMATOR
 
 #: Services whose liveliness tokens are not sensors.
 NOT_SENSORS = {"router", "sim", "estimator", "controller"}
@@ -69,21 +71,20 @@ class EstimatorSettings:
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
     scene: str = "beam"
-    method: str = "kalman"
+    method: str = _D["method"]
     params: dict[str, Any] = dataclasses.field(default_factory=dict)
     A0: list[list[float]] | None = None
-    stale_after: float = 1.0
-    pair_timeout: float = 2.0
-    heartbeat: float = 0.2
+    stale_after: float = _D["stale_after"]
+    pair_timeout: float = _D["pair_timeout"]
+    heartbeat: float = _D["heartbeat"]
     snapshot: str = ""
-    snapshot_every: float = 5.0
+    snapshot_every: float = _D["snapshot_every"]
     motion: str = "command"
 
     def __post_init__(self):
         if self.motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {self.motion!r}")
-        if self.scene not in SCENE_DEFAULTS:
-            raise ValueError(f"scene: expected one of {sorted(SCENE_DEFAULTS)}, got {self.scene!r}")
+        scene_class(self.scene)  # a known scene, or a ValueError naming it
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
 
@@ -153,18 +154,7 @@ class EstimatorService:
             self._bad.warning("rejected features #%d: %s", self.rejected["features"], exc)
             return False
         self._ask_info(sensor)
-        out = self.fusion.on_features(
-            FeatureSample(
-                sensor,
-                msg.t,
-                msg["state_seq"],
-                msg["names"],
-                msg["y"],
-                msg["sigma"],
-                msg["calibration"],
-                msg["reason"],
-            )
-        )
+        out = self.fusion.on_features(Features.of(msg))
         return bool(out and out["status"] == "updated")
 
     def _ask_info(self, sensor: str) -> None:
@@ -315,7 +305,7 @@ class EstimatorService:
 
 
 def parse(argv=None) -> EstimatorSettings:
-    ap = config.service_arguments("sensorimotor estimator", SCENE_DEFAULTS)
+    ap = config.service_arguments("sensorimotor estimator", SCENES)
     ap.add_argument("--method", choices=METHODS)
     ap.add_argument("--snapshot", help="snapshot file, reloaded at start")
     ap.add_argument("--snapshot-every", type=float)

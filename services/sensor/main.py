@@ -90,18 +90,7 @@ class SensorService:
         self.seq += 1
         s = self.sensor
         payload = encode(
-            "features",
-            t=reading.t,
-            seq=self.seq,
-            source=self.id,
-            sensor=self.id,
-            modality=s.modality,
-            names=list(s.feature_names),
-            y=reading.y,
-            reason=reading.reason,
-            sigma=s.declared_sigma,
-            calibration=s.calibration_id,
-            state_seq=reading.state_seq,
+            "features", t=reading.t, seq=self.seq, source=self.id, **s.features(reading).fields()
         )
         s.counts["published"] += 1
         if reading.y is None:

@@ -1,6 +1,7 @@
 """The ``sensorimotor`` command.
 
-    sensorimotor up [--scene beam|ultrasound] [--services a,b,...] [--lockstep|--realtime]
+    sensorimotor up [--scene beam|ultrasound|planar] [--method M] [--target y1,y2,...]
+                    [--option KIND.NAME=VALUE] [--services a,b,...] [--lockstep|--realtime]
                     [--robot ID] [--router tcp/127.0.0.1:7447] [--no-router]
     sensorimotor status [--json]                  what runs, the error, the estimate
     sensorimotor target 160,12,-0.05              set y* (JSON over Zenoh; errors shown)
@@ -25,23 +26,38 @@ import threading
 import time
 from pathlib import Path
 
-#: The repository root, which holds services/ (the package lives in shared/sensorimotor).
+#: The repository root when run from a checkout (services/ beside shared/), else None:
+#: an installed package has ``services`` importable on its own.
 ROOT = Path(__file__).resolve().parents[2]
-SERVICES_DIR = ROOT / "services"
+CHECKOUT = ROOT if (ROOT / "services").is_dir() and (ROOT / "shared").is_dir() else None
 
-#: What ``up`` starts for each scene, in start order (the router comes first, always).
-SCENE_SERVICES = {
-    "beam": ["sim", "camera", "estimator", "controller"],
-    "ultrasound": ["sim", "camera", "force", "ultrasound", "estimator", "controller"],
-}
+
+def _services_dir() -> Path | None:
+    if CHECKOUT is not None:
+        return CHECKOUT / "services"
+    try:
+        import services
+    except ImportError:
+        return None
+    return Path(services.__file__).resolve().parent
+
+
+def scene_services(scene: str) -> list[str]:
+    """What ``up`` starts for ``scene``, in start order (the router comes first, always):
+    the sim, the scene's sensor services, the estimator and the controller."""
+    from sensorimotor.scenes import scene_class
+
+    return ["sim", *scene_class(scene).services, "estimator", "controller"]
 
 
 def available_services() -> list[str]:
-    """Services that exist in this checkout: services/<name>/main.py (the router aside)."""
-    if not SERVICES_DIR.is_dir():
+    """Services that exist here: services/<name>/main.py (the router and the generic
+    sensor shell aside)."""
+    where = _services_dir()
+    if where is None or not where.is_dir():
         return []
     return sorted(
-        p.parent.name for p in SERVICES_DIR.glob("*/main.py") if p.parent.name != "router"
+        p.parent.name for p in where.glob("*/main.py") if p.parent.name not in ("router", "sensor")
     )
 
 
@@ -93,15 +109,16 @@ class Stack:
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            p for p in [str(ROOT), str(ROOT / "shared"), env.get("PYTHONPATH", "")] if p
-        )
+        if CHECKOUT is not None:
+            env["PYTHONPATH"] = os.pathsep.join(
+                p for p in [str(CHECKOUT), str(CHECKOUT / "shared"), env.get("PYTHONPATH", "")] if p
+            )
         env.setdefault("PYTHONUNBUFFERED", "1")
         # A session of its own: the terminal's Ctrl-C reaches only `up`, which then stops
         # the services in order instead of all at once.
         proc = subprocess.Popen(
             [sys.executable, "-m", f"services.{name}.main", *args],
-            cwd=ROOT,
+            cwd=CHECKOUT,
             env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -164,7 +181,50 @@ def _wait(proc: subprocess.Popen, timeout: float) -> bool:
         return False
 
 
+def _up_arguments(a: argparse.Namespace) -> dict[str, list[str]]:
+    """Each service's own arguments from ``up``'s: ``--method`` for the estimator,
+    ``--target`` for the controller, ``--option KIND.NAME=VALUE`` for sensor KIND, the
+    mode for the sim.  ValueError naming the flag otherwise."""
+    per: dict[str, list[str]] = {"sim": ["--mode", a.mode]}
+    if a.method:
+        from sensorimotor.estimation import METHODS
+
+        if a.method not in METHODS:
+            raise ValueError(f"--method: expected one of {', '.join(METHODS)}, got {a.method!r}")
+        per["estimator"] = ["--method", a.method]
+    if a.target:
+        per["controller"] = ["--target", a.target]
+    for item in a.option:
+        kind, dot, rest = item.partition(".")
+        if not dot or "=" not in rest or not kind or not rest.partition("=")[0]:
+            raise ValueError(
+                f"--option: expected KIND.NAME=VALUE (camera.output=samples), got {item!r}"
+            )
+        per.setdefault(kind, []).extend(["--option", rest])
+    return per
+
+
+def _scene_of(a: argparse.Namespace) -> str:
+    """``--scene``, else ``SENSORIMOTOR_SCENE``, else the beam; ValueError naming where a
+    bad one came from."""
+    from sensorimotor.scenes import SCENES
+
+    if a.scene is not None:
+        where, scene = "--scene", a.scene
+    else:
+        where, scene = "SENSORIMOTOR_SCENE", os.environ.get("SENSORIMOTOR_SCENE", "beam")
+    if scene not in SCENES:
+        raise ValueError(f"{where}: expected one of {', '.join(sorted(SCENES))}, got {scene!r}")
+    return scene
+
+
 def cmd_up(a: argparse.Namespace) -> int:
+    try:
+        a.scene = _scene_of(a)
+        per_service = _up_arguments(a)
+    except ValueError as exc:
+        print(f"sensorimotor up: {exc}", file=sys.stderr)
+        return 2
     have = available_services()
     if a.services is not None:
         wanted = [s.strip() for s in a.services.split(",") if s.strip()]
@@ -177,10 +237,18 @@ def cmd_up(a: argparse.Namespace) -> int:
             )
             return 2
     else:
-        wanted = [s for s in SCENE_SERVICES[a.scene] if s in have]
-        missing = [s for s in SCENE_SERVICES[a.scene] if s not in have]
+        wanted = [s for s in scene_services(a.scene) if s in have]
+        missing = [s for s in scene_services(a.scene) if s not in have]
         if missing:
             print(f"[up] not in this checkout yet: {', '.join(missing)}", flush=True)
+    stray = sorted(set(per_service) - set(wanted))
+    if stray:
+        print(
+            f"sensorimotor up: arguments for {', '.join(stray)}, which this stack does not "
+            f"start (it starts {', '.join(wanted)})",
+            file=sys.stderr,
+        )
+        return 2
     try:
         host, port = _endpoint_address(a.router)
     except ValueError as exc:
@@ -203,8 +271,7 @@ def cmd_up(a: argparse.Namespace) -> int:
                 return 1
         common = ["--robot", a.robot, "--connect", a.router]
         for name in wanted:
-            extra = ["--scene", a.scene] + (["--mode", a.mode] if name == "sim" else [])
-            stack.start(name, [*common, *extra])
+            stack.start(name, [*common, "--scene", a.scene, *per_service.get(name, [])])
         print(
             f"[up] running {', '.join(['router'] * (not a.no_router) + wanted)} for robot "
             f"{a.robot!r}, scene {a.scene}, {a.mode}; Ctrl-C stops everything",
@@ -368,7 +435,7 @@ def cmd_swap(a) -> int:
     ]
     for cmd in steps:
         print("+ " + " ".join(cmd), flush=True)
-        rc = subprocess.run(cmd, cwd=ROOT).returncode
+        rc = subprocess.run(cmd, cwd=CHECKOUT).returncode
         if rc:
             return rc
     return 0
@@ -383,7 +450,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sensorimotor", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="run the stack as local processes")
-    up.add_argument("--scene", choices=sorted(SCENE_SERVICES), default="beam")
+    up.add_argument(
+        "--scene", help="beam, ultrasound or planar (default: SENSORIMOTOR_SCENE, else beam)"
+    )
+    up.add_argument("--method", help="the estimator's method (kalman, broyden, distributed, ...)")
+    up.add_argument("--target", help="the controller's y*, comma-separated")
+    up.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KIND.NAME=VALUE",
+        help="an option of one sensor service, e.g. camera.output=samples (repeatable)",
+    )
     up.add_argument("--services", help="comma-separated services to start (default: the scene's)")
     mode = up.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")

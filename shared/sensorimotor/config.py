@@ -91,7 +91,8 @@ def _coerce(path: str, value: Any, hint: Any) -> Any:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if value is None:
+        # None is spelt "none" where a format has no null (TOML, the command line)
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
             return None
         return _coerce(path, value, args[0])
     if dataclasses.is_dataclass(hint):
@@ -236,6 +237,16 @@ def name_values(flag: str, items: list[str], value_of) -> dict[str, Any]:
         except ValueError as exc:
             raise ValueError(f"{flag} {name}: {exc}") from exc
     return out
+
+
+def number_or_none(text: str) -> float | str:
+    """A command-line number, or ``none`` (the one spelling of "off", e.g. ``--limit
+    none``), kept as the word: :func:`load` ignores None overrides, and turns the word
+    into None for a setting that may be None.  argparse shows a ValueError as a usage
+    error."""
+    if text.strip().lower() in ("none", "null"):
+        return "none"
+    return float(text)
 
 
 def float_list(flag: str, text: str) -> list[float]:

@@ -198,6 +198,71 @@ class Message:
         return self.fields[key]
 
 
+@dataclass(frozen=True)
+class Features:
+    """A ``features`` message as a typed record, made once at the edge (:meth:`of`) and
+    by name everywhere else.
+
+    Attributes
+    ----------
+    sensor : str
+        The sensor's id.
+    t : float
+        Sim time of the world state measured.
+    state_seq : int
+        ``seq`` of that world state.
+    names : list of str, shape (k,)
+    y : ndarray, shape (k,), or None
+        None when there is no measurement; ``reason`` says why.
+    sigma : ndarray, shape (k,)
+        Declared noise σ per feature.
+    calibration : str
+    reason : str or None
+    modality : str or None
+    """
+
+    sensor: str
+    t: float
+    state_seq: int
+    names: list[str]
+    y: np.ndarray | None
+    sigma: np.ndarray
+    calibration: str
+    reason: str | None = None
+    modality: str | None = None
+
+    @classmethod
+    def of(cls, msg: Message) -> Features:
+        """The record of a decoded ``features`` message."""
+        if msg.kind != "features":
+            raise MessageError(f"kind: expected features, got {msg.kind!r}")
+        f = msg.fields
+        return cls(
+            sensor=f["sensor"],
+            t=msg.t,
+            state_seq=f["state_seq"],
+            names=f["names"],
+            y=f["y"],
+            sigma=f["sigma"],
+            calibration=f["calibration"],
+            reason=f["reason"],
+            modality=f["modality"],
+        )
+
+    def fields(self) -> dict[str, Any]:
+        """The message's fields (for :func:`encode`, with ``t`` and the header)."""
+        return {
+            "sensor": self.sensor,
+            "modality": self.modality,
+            "names": list(self.names),
+            "y": self.y,
+            "reason": self.reason,
+            "sigma": self.sigma,
+            "calibration": self.calibration,
+            "state_seq": self.state_seq,
+        }
+
+
 _SCALARS = (float, int, str, bool, bytes, type(None))
 
 

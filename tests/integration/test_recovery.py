@@ -36,7 +36,9 @@ def test_the_probe_pushed_out_of_the_image_slice_comes_back_and_reconverges():
 def _pinned_beam(probe_after: int) -> Loop:
     """The beam with Â's pitch column wrong-signed and doubled, driven first to the
     corner where pz and pitch are at their upper bounds: a law that believes more pitch
-    helps pushes it further into the corner, where its column never moves to be learned."""
+    helps pushes it further into the corner, where its column never moves to be learned.
+    The exact law (damping 0): with the default μ = 1e-3 the same start pins pz alone
+    (0.90 e₀ after 400 steps without the probe, 0.009 e₀ with it)."""
     from sensorimotor.scenes import make_scene
 
     A0 = make_scene("beam").ground_truth_jacobian()
@@ -46,7 +48,7 @@ def _pinned_beam(probe_after: int) -> Loop:
         ["camera"],
         method="kalman",
         A0=A0,
-        servo={"target": [-5.0, -0.2], "probe_after": probe_after},
+        servo={"target": [-5.0, -0.2], "probe_after": probe_after, "damping": 0.0},
     )
     for _ in range(40):
         loop.scene.command(np.array([0.0, 0.0, 0.01, 0.04]))

@@ -11,7 +11,7 @@ import time
 import pytest
 import zenoh
 
-from sensorimotor.cli import SCENE_SERVICES, available_services
+from sensorimotor.cli import available_services, scene_services
 from tests.conftest import client_config
 
 pytestmark = pytest.mark.integration
@@ -41,7 +41,7 @@ def _children(pid: int) -> list[int]:
 
 def test_up_starts_the_stack_and_ctrl_c_stops_everything(port):
     endpoint = f"tcp/127.0.0.1:{port}"
-    expected = {"router"} | {s for s in SCENE_SERVICES["beam"] if s in available_services()}
+    expected = {"router"} | {s for s in scene_services("beam") if s in available_services()}
     proc = subprocess.Popen(
         [sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "uptest", "--router", endpoint],
         stdout=subprocess.PIPE,

@@ -16,11 +16,16 @@ from sensorimotor.estimation import (
     kohonen_centres,
     load,
     random_centres,
-    ultrasound_regressor,
 )
 from sensorimotor.problems import LinearMap, PlanarArmCamera, explore
+from sensorimotor.scenes import UltrasoundScene
 
 A_TRUE = np.array([[1.0, -2.0, 0.5], [0.3, 0.8, -1.2]])
+
+
+def ultrasound_regressor():
+    """The ultrasound scene's structured regressor (the scene owns its structure)."""
+    return UltrasoundScene.regressor(UltrasoundScene.feature_set())
 
 
 def rel_error(A_hat, A):

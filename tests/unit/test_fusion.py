@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from sensorimotor.control import motor_action
-from sensorimotor.logic.fusion import SCENE_DEFAULTS, FeatureSample, Fusion
+from sensorimotor.logic.fusion import FeatureSample, Fusion
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import reply_payload
+from sensorimotor.scenes import BeamScene
 
 #: A linear "beam": y = A x (m = 2, n = 4), of the size of the real one's Jacobian.
 A_TRUE = np.array([[-250.0, 2.0, -10.0, 4.0], [5.0, 0.5, 2.0, -1.2]])
@@ -31,7 +32,7 @@ def walk(steps: int, seed: int = 0) -> np.ndarray:
 
 
 def rel_error(A, T=A_TRUE) -> float:
-    s = np.asarray(SCENE_DEFAULTS["beam"].feature_scale)[:, None]
+    s = np.asarray(BeamScene.feature_set().scale)[:, None]
     return float(np.linalg.norm((A - T) / s) / np.linalg.norm(T / s))
 
 
@@ -202,6 +203,12 @@ def msgpack_round_trip(d):
 
 
 # ----------------------------------------------------------------- the servo
+def reading(sensor, t, state_seq, names, y, reason=None):
+    """A features record as the servo takes it (σ and calibration do not matter to it)."""
+    y = None if y is None else np.asarray(y, dtype=float)
+    return FeatureSample(sensor, t, state_seq, list(names), y, np.zeros(len(names)), "", reason)
+
+
 def servo(**kw):
     clock = Clock()
     return Servo("beam", clock=clock, **kw), clock
@@ -209,7 +216,7 @@ def servo(**kw):
 
 def test_the_action_is_the_motor_law_on_the_scaled_saturated_error():
     s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, damping=0.0)
-    s.on_features("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2])))
     s.on_jacobian(["kappa", "theta"], ["px", "py", "pz", "pitch"], A_TRUE)
     u, status = s.action()
     np.testing.assert_allclose(u, motor_action(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4))
@@ -224,19 +231,19 @@ def test_the_action_is_the_motor_law_on_the_scaled_saturated_error():
 def test_holds_on_loss_staleness_and_missing_jacobian():
     s, clock = servo()
     assert s.action()[1] == "holding"  # nothing yet
-    s.on_features("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2])))
     assert s.action() == (pytest.approx(np.zeros(4)), "holding") and "Jacobian" in s.reason
     s.on_jacobian(["kappa", "theta"], ["px", "py", "pz", "pitch"], A_TRUE)
     assert s.action()[1] == "converging"
-    s.on_features("cam", 0.05, 2, ["kappa", "theta"], None, reason="point cloud: 3 points")
+    s.on_features(reading("cam", 0.05, 2, ["kappa", "theta"], None, reason="point cloud: 3 points"))
     u, st = s.action()
     assert st == "holding" and not u.any() and "point cloud" in s.reason
-    s.on_features("cam", 0.1, 3, ["kappa", "theta"], np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.1, 3, ["kappa", "theta"], np.array([-4.0, -0.2])))
     clock.now = 5.0
     u, st = s.action()
     assert st == "stale" and not u.any()
     s.on_jacobian(["kappa", "theta"], ["px", "py", "pz", "pitch"], A_TRUE)
-    s.on_features("cam", 0.15, 4, ["kappa", "theta"], np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.15, 4, ["kappa", "theta"], np.array([-4.0, -0.2])))
     assert s.action()[1] == "converging"
     s.on_sensor_gone("cam")
     assert s.action()[1] == "holding" and "gone" in s.reason
@@ -248,12 +255,12 @@ def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():
     s.on_jacobian(names, task, A_TRUE)
     good = np.array([0.1, 0.0, 0.2, 0.3])
     s.on_state(good)
-    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
     u, st = s.action()
     assert st == "converging"
     # The command (or a push) took the beam out of view: the camera measures nothing.
     s.on_state(good + np.array([0.01, -0.02, 0.0, 0.04]))
-    s.on_features("cam", 0.05, 2, names, None, reason="beam out of view")
+    s.on_features(reading("cam", 0.05, 2, names, None, reason="beam out of view"))
     assert [s.action()[1] for _ in range(2)] == ["holding", "holding"]
     u, st = s.action()  # the third state with theta lost
     assert st == "recovering" and "going back" in s.reason
@@ -266,9 +273,9 @@ def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():
     u, st = s.action()
     assert st == "holding" and not u.any() and "at the last pose" in s.reason
     # Seen again: the law acts, and the count starts over.
-    s.on_features("cam", 0.1, 3, names, np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.1, 3, names, np.array([-4.0, -0.2])))
     assert s.action()[1] == "converging"
-    s.on_features("cam", 0.15, 4, names, None, reason="dropout")
+    s.on_features(reading("cam", 0.15, 4, names, None, reason="dropout"))
     assert s.action()[1] == "holding"
     assert s.counts["recovering"] == 2
     assert s.report()["last_good_pose"] == good.tolist()
@@ -279,7 +286,7 @@ def test_a_sensor_that_went_is_waited_for_not_recovered_from():
     names = ["kappa", "theta"]
     s.on_jacobian(names, ["px", "py", "pz", "pitch"], A_TRUE)
     s.on_state(np.zeros(4))
-    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
     s.action()
     s.on_state(np.full(4, 0.01))
     s.on_sensor_gone("cam")  # swapped out: its replacement is coming
@@ -301,7 +308,7 @@ def test_converged_with_hysteresis():
         ([-5.93, -0.3], "converged"),
         ([-5.7, -0.3], "converging"),
     ):
-        s.on_features("cam", 0.0, 1, ["kappa", "theta"], np.array(y))
+        s.on_features(reading("cam", 0.0, 1, ["kappa", "theta"], np.array(y)))
         assert s.action()[1] == want, y
 
 
@@ -319,10 +326,11 @@ def test_bad_targets_and_gains_are_named_and_counted():
 
 
 def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
-    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None)
+    # the exact law (damping 0) is what the assertions below compare with
+    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, damping=0.0)
     names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
     s.on_jacobian(names, task, A_TRUE)
-    s.on_features("cam", 0.0, 1, names, np.array([-4.0, -0.2]))
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
     lo, hi = np.full(4, -1.0), np.full(4, 1.0)
     law = motor_action(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4)
     s.on_state(np.zeros(4), lo, hi)  # inside
@@ -348,7 +356,10 @@ def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
 
 
 def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
-    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, probe_after=3, probe_fraction=0.1)
+    # the exact law (damping 0) is what the last assertion compares with
+    s, _ = servo(
+        target=[-6.0, -0.3], gain=0.4, limit=None, probe_after=3, probe_fraction=0.1, damping=0.0
+    )
     names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
     s.on_jacobian(names, task, A_TRUE)
     law = motor_action(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4)
@@ -359,7 +370,7 @@ def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
 
     def act(y, seq):
         s.on_state(x, lo, hi)
-        s.on_features("cam", 0.05 * seq, seq, names, np.array(y))
+        s.on_features(reading("cam", 0.05 * seq, seq, names, np.array(y)))
         return s.action()
 
     # the error falls by more than 1% a step: progress, no probe
@@ -388,13 +399,13 @@ def test_no_probe_when_converged_or_disabled():
         s, _ = servo(target=[-6.0, -0.3], limit=None, **kw)
         names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
         s.on_jacobian(names, task, A_TRUE)
-        s.on_features("cam", 0.0, 0, names, np.array([-4.0, -0.2]))  # e0
+        s.on_features(reading("cam", 0.0, 0, names, np.array([-4.0, -0.2])))  # e0
         s.action()
         u = motor_action(A_TRUE, y, [-6.0, -0.3], 0.3)
         x = np.where(u > 0, 1.0, -1.0)  # every coordinate pinned where the law pushes
         for k in range(6):
             s.on_state(x, -np.ones(4), np.ones(4))
-            s.on_features("cam", 0.05 * k, k + 1, names, np.array(y))
+            s.on_features(reading("cam", 0.05 * k, k + 1, names, np.array(y)))
             s.action()
             assert len(s.at_bounds) == 4  # pinned in every coordinate, all along
         assert s.counts["probes"] == 0

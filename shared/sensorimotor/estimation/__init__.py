@@ -7,6 +7,8 @@
 ``Distributed``    self-organising units {x̄ˡ, Âˡ}, costs Wˡ (or V + Wˡ)
 ``Parametric``     y = L(x)π, descent on U over a window
 =================  ==========================================================
+
+:mod:`sensorimotor.estimation.registry` builds them by method name (``build``).
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ from sensorimotor.estimation.kalman import KalmanBroyden, KalmanBroydenReference
 from sensorimotor.estimation.parametric import (
     AffineRegressor,
     Parametric,
-    ultrasound_regressor,
+    regressor_from_spec,
 )
+from sensorimotor.estimation.registry import METHODS, Method, build, method
 
 #: Estimator classes by their ``kind`` (the ``type`` field of ``state()``).
 ESTIMATORS: dict[str, type[Estimator]] = {
@@ -58,6 +61,7 @@ def load(path) -> Estimator:
 __all__ = [
     "COUNTERS",
     "ESTIMATORS",
+    "METHODS",
     "AffineRegressor",
     "Broyden",
     "Distributed",
@@ -65,13 +69,16 @@ __all__ = [
     "GradientDescent",
     "KalmanBroyden",
     "KalmanBroydenReference",
+    "Method",
     "Parametric",
     "Update",
+    "build",
     "from_state",
     "grid_centres",
     "kohonen_centres",
     "load",
+    "method",
     "random_centres",
+    "regressor_from_spec",
     "save_state",
-    "ultrasound_regressor",
 ]

@@ -76,8 +76,14 @@ class Estimator:
     kind: ClassVar[str] = "estimator"
     #: Attribute names of the arrays that ``state()`` saves and ``from_state()`` restores.
     _ARRAYS: ClassVar[tuple[str, ...]] = ("_y_last", "_y_known", "_pending")
-    #: Whether observations need the configuration x.
+    #: Capabilities, declared so that callers need not know the class:
+    #: whether observations need the configuration x;
     needs_x: ClassVar[bool] = False
+    #: whether it observes every feature row at once (a model of the whole vector y, or
+    #: units that each hold a whole Jacobian), not the rows one sensor measured;
+    whole_vector: ClassVar[bool] = False
+    #: whether :meth:`inflate` widens the uncertainty of rows (a changed sensor);
+    can_inflate: ClassVar[bool] = False
 
     def __init__(self, m: int, n: int):
         self.m = check.dimension("m", m)
@@ -160,6 +166,15 @@ class Estimator:
         r = self._all_rows if rows is None else check.rows("rows", rows, self.m)
         self._y_known[r] = False
         self._pending[r] = 0.0
+
+    def inflate(self, rows=None) -> None:
+        """Widen what is believed of ``rows`` so that a changed mapping is learned fast;
+        only estimators with ``can_inflate`` do anything."""
+
+    def report(self, x=None) -> dict[str, Any]:
+        """Method-specific state for ``estimator/state`` (JSON-serialisable), at the
+        configuration ``x`` where that matters; {} by default."""
+        return {}
 
     def reset(self) -> None:
         """Forget everything learned and every sample: back to the constructor's state."""

@@ -125,6 +125,7 @@ class Distributed(Estimator):
 
     kind = "distributed"
     needs_x = True
+    whole_vector = True
 
     def __init__(
         self,
@@ -163,9 +164,10 @@ class Distributed(Estimator):
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
         self.solver = solver
-        self.forget = check.scalar("forget", forget, strict=True)
-        if self.forget > 1.0:
-            raise ValueError(f"forget: expected 0 < forget <= 1, got {self.forget:g}")
+        # (not `self.forget`: that is Estimator.forget(rows), which Fusion calls)
+        self.forgetting = check.scalar("forget", forget, strict=True)
+        if self.forgetting > 1.0:
+            raise ValueError(f"forget: expected 0 < forget <= 1, got {self.forgetting:g}")
         self.ridge = check.scalar("ridge", ridge, strict=True)
         self.cutoff = check.scalar("cutoff", cutoff, strict=True)
         self.placement_rate = check.scalar("placement_rate", placement_rate)
@@ -198,6 +200,15 @@ class Distributed(Estimator):
     def jacobian(self) -> np.ndarray:
         """Â of the unit nearest to the last observed configuration."""
         return self.jacobian_at(self._x)
+
+    def report(self, x=None) -> dict[str, Any]:
+        return {
+            "units": {
+                "centres": self.centres.tolist(),
+                "jacobians": self.units.tolist(),
+                "winner": None if x is None else int(self.winner(x)),
+            }
+        }
 
     def jacobian_at(self, x) -> np.ndarray:
         return readonly(self._units[self.winner(x)])
@@ -251,7 +262,7 @@ class Distributed(Estimator):
             return live
         h = h[live]
         # A unit forgets only as fast as new data reaches it: λˡ = 1 − (1 − λ) hˡ
-        lam = 1.0 - (1.0 - self.forget) * h
+        lam = 1.0 - (1.0 - self.forgetting) * h
         # Mˡ ← λˡ Mˡ + hˡ u uᵀ,   Bˡ ← λˡ Bˡ + hˡ δ uᵀ
         self._M[live] = lam[:, None, None] * self._M[live] + h[:, None, None] * np.outer(u, u)
         self._B[live] = lam[:, None, None] * self._B[live] + h[:, None, None] * np.outer(delta, u)
@@ -289,7 +300,7 @@ class Distributed(Estimator):
             "combined": self.combined,
             "instant_gain": self.instant_gain,
             "solver": self.solver,
-            "forget": self.forget,
+            "forget": self.forgetting,
             "ridge": self.ridge,
             "cutoff": self.cutoff,
             "placement_rate": self.placement_rate,

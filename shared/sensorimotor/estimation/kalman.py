@@ -122,6 +122,7 @@ class KalmanBroyden(Estimator):
     """
 
     kind = "kalman"
+    can_inflate = True
 
     def __init__(
         self,
@@ -272,6 +273,9 @@ class KalmanBroyden(Estimator):
                 }
             )
         return out
+
+    def report(self, x=None) -> dict[str, Any]:
+        return {"covariance": self.covariance_summary()}
 
     def inflate(self, rows=None, scale: float | None = None) -> None:
         """Add ``scale · P0`` to the Jacobian covariance of ``rows`` (all by default):

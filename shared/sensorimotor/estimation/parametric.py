@@ -88,31 +88,22 @@ class AffineRegressor:
         return {"name": self.name, "n": self.n, "inputs": self.inputs, "features": self.features}
 
 
-def ultrasound_regressor() -> AffineRegressor:
-    """The ultrasound case, for x = (p_x, p_y, p_z, r_x, r_y, r_z), the probe's position
-    and small rotation, all in the tissue's frame (z along the outward surface normal):
-
-    - μ, the inclusion's image location: an affine image displacement in the whole pose;
-    - φ, the normal force: Hooke's law, φ = k (z_s − p_z) = π₀ + π₁ p_z;
-    - ω, the probe's orientation to the surface: affine in the rotation (r_x, r_y, r_z).
-    """
-    reg = AffineRegressor(6, [range(6), [2], [3, 4, 5]], features=["mu", "phi", "omega"])
-    reg.name = "ultrasound"
-    return reg
-
-
-REGRESSORS: dict[str, Callable[..., AffineRegressor]] = {
-    "affine": AffineRegressor,
-    "ultrasound": lambda **_: ultrasound_regressor(),
-}
+REGRESSORS: dict[str, Callable[..., AffineRegressor]] = {"affine": AffineRegressor}
 
 
 def regressor_from_spec(spec: dict[str, Any]) -> AffineRegressor:
-    """Rebuild a named regressor from its ``spec()``."""
-    if not isinstance(spec, dict) or spec.get("name") not in REGRESSORS:
+    """Rebuild a regressor from its ``spec()``.  (A scene's structured regressor is an
+    affine one with its own inputs per feature: older snapshots that named it after the
+    scene rebuild the same way, from those inputs.)"""
+    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
         raise ValueError(f"regressor: expected a spec naming one of {sorted(REGRESSORS)}")
     kwargs = {k: v for k, v in spec.items() if k != "name"}
-    return REGRESSORS[spec["name"]](**kwargs)
+    make = REGRESSORS.get(spec["name"])
+    if make is None:
+        if not {"n", "inputs"} <= set(kwargs):
+            raise ValueError(f"regressor: expected a spec naming one of {sorted(REGRESSORS)}")
+        make = AffineRegressor
+    return make(**kwargs)
 
 
 class Parametric(Estimator):
@@ -122,7 +113,7 @@ class Parametric(Estimator):
     ----------
     regressor : callable or str or dict
         x (n,) ↦ L(x) (m, p); a :class:`AffineRegressor`, a registered name
-        (``"ultrasound"``) or its spec.  A plain callable needs ``n``.
+        (``"affine"``) or its spec (a scene's: ``Scene.regressor``).  A plain callable needs ``n``.
     pi0 : array_like, shape (p,)
         Initial parameters.
     rate : float
@@ -140,6 +131,7 @@ class Parametric(Estimator):
 
     kind = "parametric"
     needs_x = True
+    whole_vector = True
 
     def __init__(
         self,
@@ -200,6 +192,9 @@ class Parametric(Estimator):
     def predict(self, x) -> np.ndarray:
         """ŷ = L(x) π̂, shape (m,)."""
         return np.asarray(self.regressor(check.vector("x", x, self.n))) @ self._pi
+
+    def report(self, x=None) -> dict[str, Any]:
+        return {"parameters": self.parameters.tolist()}
 
     def jacobian_at(self, x) -> np.ndarray:
         x = check.vector("x", x, self.n)

@@ -26,7 +26,6 @@ inflated so the new mapping is learned fast.  Sustained high NIS does the same f
 
 from __future__ import annotations
 
-import inspect
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
@@ -34,172 +33,16 @@ from typing import Any
 
 import numpy as np
 
-from sensorimotor import estimation
-from sensorimotor.estimation import (
-    AffineRegressor,
-    Broyden,
-    Distributed,
-    Estimator,
-    GradientDescent,
-    KalmanBroyden,
-    Parametric,
-    grid_centres,
-    ultrasound_regressor,
-)
+from sensorimotor import defaults, estimation
+from sensorimotor.estimation import Estimator
+from sensorimotor.messages import Features
+from sensorimotor.scenes import FeatureSet, scene_class
 
-#: Method names the service takes, and what they build (see :func:`build`).
-METHODS = ("broyden", "gradient", "kalman", "distributed", "parametric", "combined")
+#: Method names the service takes (see :mod:`sensorimotor.estimation.registry`).
+METHODS = tuple(estimation.METHODS)
 
-
-@dataclass
-class SceneDefaults:
-    """What the estimator and controller assume of a scene, before learning anything.
-
-    Units: ``A0`` is in feature units; ``P0`` and ``Q`` are in scaled features (divided
-    by ``feature_scale``).  ``A0`` is a crude guess, not the truth: the signs of the
-    dominant couplings and their sizes to within a factor of 2–3 (what an integrator
-    knows of how the robot bends the beam or presses the probe); the rest is zero.
-    ``P0`` and ``Q`` are the diagonal, per task coordinate, of one row's prior and
-    process-noise covariance (KalmanBroyden).
-    ``box`` bounds the task-space region the distributed method tiles, about home.
-    """
-
-    features: tuple[str, ...]
-    task: tuple[str, ...]
-    A0: list[list[float]]
-    P0: list[float]
-    Q: list[float]
-    target: list[float]
-    box: tuple[list[float], list[float]]
-    #: A typical working size of each feature's error.  The estimator learns in features
-    #: divided by it (rows of comparable size, so one prior P0 fits every row), and the
-    #: controller saturates the error in these units.
-    feature_scale: tuple[float, ...] = ()
-    #: Smallest ‖u‖ the secant methods learn from (smaller motions accumulate): below
-    #: it the features' noise outweighs the motion's effect, and Â would be driven by noise.
-    min_step: float = 1e-3
-
-
-SCENE_DEFAULTS: dict[str, SceneDefaults] = {
-    # truth at home ≈ [[-255, 1.9, -11, 3.9], [5.7, 0.5, 1.9, -1.2]]
-    "beam": SceneDefaults(
-        features=("kappa", "theta"),
-        task=("px", "py", "pz", "pitch"),
-        A0=[[-100.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, -0.5]],
-        P0=[1e4, 1e4, 1e4, 1e2],
-        Q=[10.0, 10.0, 10.0, 0.1],
-        target=[-6.5, -0.3],
-        box=([0.42, -0.08, 0.2, -0.55], [0.6, 0.08, 0.4, 0.75]),
-        feature_scale=(1.0, 0.1),
-        min_step=1e-3,
-    ),
-    # truth at home ≈ [[-4600, 0, 0, 0, 180, 0], [0, 0, -3500, 0, 0, 0], [0, 0, 0, 0, 0.87, 0]]
-    "ultrasound": SceneDefaults(
-        features=("mu", "phi", "omega"),
-        task=("px", "py", "pz", "rx", "ry", "rz"),
-        A0=[
-            [-2000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            [0.0, 0.0, -1500.0, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 0.0, 0.4, 0.0],
-        ],
-        P0=[1e6, 1e6, 1e6, 1e3, 1e3, 1e3],
-        Q=[1e3, 1e3, 1e3, 1.0, 1.0, 1.0],
-        target=[168.0, 12.0, -0.05],
-        box=([0.45, -0.05, 0.085, -0.4, -0.4, -0.4], [0.55, 0.05, 0.112, 0.4, 0.4, 0.4]),
-        feature_scale=(10.0, 2.0, 0.05),
-        min_step=5e-4,
-    ),
-}
-
-
-#: Constructor arguments the service sets itself, never from ``params``.
-_OWN = {"self", "m", "n", "A0", "measurement_noise", "centres", "regressor", "pi0", "combined"}
-
-
-def _params(method: str, given: dict[str, Any], defaults: dict[str, Any], cls) -> dict[str, Any]:
-    """``defaults`` overridden by ``given``; ValueError naming any that ``cls`` does not
-    take (the service's own extras, such as ``grid``, are in ``defaults``)."""
-    allowed = (set(inspect.signature(cls).parameters) - _OWN) | set(defaults)
-    unknown = sorted(set(given) - allowed)
-    if unknown:
-        raise ValueError(
-            f"params: {', '.join(unknown)} not parameters of {method} "
-            f"(expected some of {', '.join(sorted(allowed))})"
-        )
-    return {**defaults, **given}
-
-
-def build(
-    method: str,
-    scene: SceneDefaults,
-    A0,
-    noise: np.ndarray,
-    params: dict[str, Any] | None = None,
-    x=None,
-    y=None,
-) -> Estimator:
-    """An estimator for ``method``, starting from the Jacobian ``A0`` (m, n).
-
-    ``noise`` is the measurement variance per feature (KalmanBroyden's default);
-    ``params`` overrides the method's own defaults (ValueError naming an unknown one);
-    ``x`` and ``y`` (the configuration and features now) seed the parametric model so that
-    L(x)π = y and ∂(Lπ)/∂x = A0.
-    """
-    A0 = np.asarray(A0, dtype=float)
-    m, n = A0.shape
-    params = dict(params or {})
-    if method == "broyden":
-        p = _params(method, params, {"gain": 0.3, "min_step": scene.min_step}, Broyden)
-        return Broyden(m, n, A0=A0, **p)
-    if method == "gradient":
-        p = _params(method, params, {"rate": 100.0, "min_step": scene.min_step}, GradientDescent)
-        return GradientDescent(m, n, A0=A0, **p)
-    if method == "kalman":
-        p = _params(
-            method,
-            params,
-            {
-                "order": 1,
-                "P0": list(scene.P0),
-                "process_noise": list(scene.Q),
-                "inflate_after": 3,
-                "gate_probability": 0.9999,
-                "feature_process_noise": 0.0,
-            },
-            KalmanBroyden,
-        )
-        for k in ("P0", "process_noise"):
-            if isinstance(p[k], list):
-                p[k] = np.diag(np.asarray(p[k], dtype=float))
-        return KalmanBroyden(m, n, measurement_noise=noise, A0=A0, **p)
-    if method in ("distributed", "combined"):
-        p = _params(
-            method,
-            params,
-            {"grid": 3, "rate": 0.5, "instant_gain": 0.3, "min_step": scene.min_step},
-            Distributed,
-        )
-        lo, hi = (np.asarray(b, dtype=float) for b in scene.box)
-        centres = grid_centres(lo, hi, [int(p.pop("grid"))] * n)
-        if method == "distributed":
-            p.pop("instant_gain")
-        return Distributed(centres, m, A0=A0, combined=method == "combined", **p)
-    if method == "parametric":
-        p = _params(method, params, {"rate": 1.0, "window": 50}, Parametric)
-        # The scene's structure: which coordinates each feature depends on (the
-        # ultrasound model: Hooke's law for φ, ω from the rotation); else all of them.
-        if tuple(scene.features) == tuple(ultrasound_regressor().features):
-            reg = ultrasound_regressor()
-        else:
-            reg = AffineRegressor(n, [range(n)] * m, features=list(scene.features))
-        # π per feature: [offset, A_i,S_i], the offset making L(x)π = y now.
-        x = np.zeros(n) if x is None else np.asarray(x, dtype=float)
-        y = A0 @ x if y is None else np.asarray(y, dtype=float)
-        pi0 = np.concatenate(
-            [[y[i] - A0[i, S] @ x[S], *A0[i, S]] for i, S in enumerate(reg.inputs)]
-        )
-        return Parametric(reg, pi0, **p)
-    raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+#: A features message as the fusion takes it (the typed record of the wire's schema).
+FeatureSample = Features
 
 
 def _motion(x: np.ndarray, x_last: np.ndarray | None) -> np.ndarray:
@@ -224,6 +67,7 @@ class SensorTrack:
     rows: list[int] = field(default_factory=list)
     calibration: str | None = None
     kind: str | None = None
+    announced: list[str] = field(default_factory=list)  # features in its info
     alive: bool = True
     last_t: float | None = None  # sim time of its last features
     last_seq: int = -1  # state_seq of its last features
@@ -265,27 +109,15 @@ class SensorTrack:
         }
 
 
-@dataclass
-class FeatureSample:
-    """One decoded features message, as the fusion needs it."""
-
-    sensor: str
-    t: float
-    state_seq: int
-    names: list[str]
-    y: np.ndarray | None
-    sigma: np.ndarray
-    calibration: str
-    reason: str | None = None
-
-
 class Fusion:
     """Sensor features + robot states → one online Jacobian estimate.
 
     Parameters
     ----------
     scene : str
-        Scene name (its :data:`SCENE_DEFAULTS` give features, task names, A0, P0, Q).
+        Scene name: its class gives the feature sets (names, A0, scale), task names and
+        the estimators' priors.  The default feature set is used until a sensor
+        announces features that only another of the scene's sets holds.
     method : str
         One of :data:`METHODS`.
     params : dict, optional
@@ -303,48 +135,58 @@ class Fusion:
     def __init__(
         self,
         scene: str,
-        method: str = "kalman",
+        method: str = defaults.ESTIMATOR["method"],
         params: dict[str, Any] | None = None,
         A0=None,
-        stale_after: float = 1.0,
-        pair_timeout: float = 2.0,
-        history: int = 4096,
+        stale_after: float = defaults.ESTIMATOR["stale_after"],
+        pair_timeout: float = defaults.ESTIMATOR["pair_timeout"],
+        history: int = defaults.ESTIMATOR["history"],
         clock=time.monotonic,
     ):
-        if scene not in SCENE_DEFAULTS:
-            raise ValueError(f"scene: expected one of {sorted(SCENE_DEFAULTS)}, got {scene!r}")
-        self.scene_name = scene
-        self.scene = SCENE_DEFAULTS[scene]
-        self.features = list(self.scene.features)
-        self.task = list(self.scene.task)
-        self.m, self.n = len(self.features), len(self.task)
-        A0 = self.scene.A0 if A0 is None else A0
-        self.A0 = np.asarray(A0, dtype=float)
-        if self.A0.shape != (self.m, self.n):
-            raise ValueError(f"A0: expected shape ({self.m}, {self.n}), got {self.A0.shape}")
+        self.scene = scene_class(scene)
+        self.scene_name = self.scene.name
+        self.task = list(self.scene.task_names)
+        self.n = len(self.task)
         self.stale_after, self.pair_timeout = float(stale_after), float(pair_timeout)
-        # The estimator works in scaled features y / s (see SceneDefaults.feature_scale).
-        self.fscale = np.asarray(self.scene.feature_scale, dtype=float)
         self.clock = clock
-        # measurement variance per row (scaled): the owner's declared σ², 1e-4 until known
-        self.noise = np.full(self.m, 1e-4)
         self.x: np.ndarray | None = None
         self.t: float | None = None
         self.method = method
         self.params = dict(params or {})
-        self.estimator = self._build(method, self.A0, self.params)
         self.states: OrderedDict[int, tuple[float, np.ndarray]] = OrderedDict()
         self.history = int(history)
         self.sensors: dict[str, SensorTrack] = {}
-        self.owner: list[str | None] = [None] * self.m
         self.events: deque[dict[str, Any]] = deque(maxlen=200)
         self.waiting: deque[tuple[float, FeatureSample]] = deque()
         self.updates = 0
         self.switches = 0
         self.inflations = 0
+        self._set_features(self.scene.feature_set(), A0)
+        self.estimator = self._build(method, self.A0, self.params)
+
+    def _set_features(self, fs: FeatureSet, A0=None, keep: dict[str, Any] | None = None) -> None:
+        """Estimate the rows of feature set ``fs``, from ``A0`` (default its crude guess;
+        ``keep`` maps feature names to rows of Â, in feature units, carried over)."""
+        self.feature_set = fs
+        self.features = list(fs.names)
+        self.m = len(self.features)
+        A0 = np.array(fs.A0 if A0 is None else A0, dtype=float)
+        if A0.shape != (self.m, self.n):
+            raise ValueError(f"A0: expected shape ({self.m}, {self.n}), got {A0.shape}")
+        for name, row in (keep or {}).items():
+            if name in self.features:
+                A0[self.features.index(name)] = row
+        self.A0 = A0
+        # The estimator works in scaled features y / s (see FeatureSet.scale).
+        self.fscale = np.asarray(fs.scale, dtype=float)
+        # measurement variance per row (scaled): the owner's declared σ², 1e-4 until known
+        self.noise = np.full(self.m, 1e-4)
+        self.owner: list[str | None] = [None] * self.m
         self._y_latest = np.full(self.m, np.nan)  # whole-vector methods: latest y per row
         self._y_fresh = np.zeros(self.m, dtype=bool)  # ... measured since the last use
         self._x_whole: np.ndarray | None = None
+        for s in self.sensors.values():
+            s.names, s.rows, s.x_last = [], [], None
 
     # ------------------------------------------------------------ robot states
     def on_state(self, t: float, seq: int, x) -> list[dict[str, Any]]:
@@ -400,13 +242,45 @@ class Fusion:
         tr.alive = alive  # a sensor that is not alive is stale: its rows can be taken
 
     def on_info(self, sensor: str, info: dict[str, Any]) -> None:
-        """A sensor's announcement (``sensors/<id>/info``)."""
+        """A sensor's announcement (``sensors/<id>/info``): its kind, calibration and the
+        features it measures.  Features that the current feature set lacks switch the
+        estimate to the scene's set that holds those of every live announced sensor (or,
+        when none does, those of this sensor): the camera's ``output="samples"`` on the
+        beam (m > n), the planar tracker's two points."""
         tr = self._track(sensor)
         tr.kind = info.get("kind") or info.get("modality")
         cal = info.get("calibration")
         cal = cal.get("id") if isinstance(cal, dict) else cal
         if isinstance(cal, str):
             self._calibration(tr, cal)
+        names = info.get("features")
+        if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            return
+        tr.announced = list(names)
+        if set(names) <= set(self.features):
+            return
+        live = {n for s in self.sensors.values() if s.alive for n in s.announced}
+        try:
+            fs = self.scene.feature_set(live)
+        except ValueError:
+            try:
+                fs = self.scene.feature_set(names)
+            except ValueError as exc:
+                tr.counts["unknown_features"] += 1
+                self._event("unknown-features", sensor, str(exc))
+                return
+        self.use_features(fs, why=f"{sensor} announces {', '.join(names)}")
+
+    def use_features(self, fs: FeatureSet, why: str = "requested") -> None:
+        """Estimate feature set ``fs`` from now on: rows it shares with the current set
+        keep what was learned, the others start from its A0; every sensor's next sample
+        only records."""
+        A = self.jacobian()
+        keep = dict(zip(self.features, A, strict=True))
+        old = self.features
+        self._set_features(fs, keep=keep)
+        self.estimator = self._build(self.method, self.A0, self.params)
+        self._event("features", None, f"{why}: {old} → {self.features}")
 
     def _calibration(self, tr: SensorTrack, cal: str) -> None:
         if tr.calibration is not None and cal != tr.calibration:
@@ -421,7 +295,7 @@ class Fusion:
         self.estimator.forget(rows)
         tr.x_last = None
         self._x_whole = None
-        inflated = isinstance(self.estimator, KalmanBroyden)
+        inflated = self.estimator.can_inflate
         if inflated:
             self.estimator.inflate(rows)
             self.inflations += 1
@@ -489,7 +363,7 @@ class Fusion:
         var = np.maximum((np.asarray(fs.sigma, dtype=float)[mine] / self.fscale[r]) ** 2, 1e-12)
         self.noise[r] = var
         est = self.estimator
-        if isinstance(est, Parametric | Distributed):
+        if est.whole_vector:
             # Whole-vector methods: one observation of every row's latest value, once
             # each row has been measured again since the last one, at the newest state
             # among them (rows from sensors of equal rates then come from one state;
@@ -523,7 +397,17 @@ class Fusion:
         """An estimator in scaled features, from A in feature units."""
         s = self.fscale
         ys = None if y is None else y / s
-        return build(method, self.scene, A / s[:, None], self.noise, params, x=self.x, y=ys)
+        return estimation.build(
+            method,
+            A / s[:, None],
+            priors=self.scene.priors,
+            noise=self.noise,
+            params=params,
+            features=self.features,
+            regressor=self.scene.regressor(self.feature_set),
+            x=self.x,
+            y=ys,
+        )
 
     def jacobian(self) -> np.ndarray:
         """Â in feature units, at the current configuration, shape (m, n)."""
@@ -574,6 +458,13 @@ class Fusion:
         """Carry on from :meth:`snapshot`; ValueError if it is for another scene."""
         if not isinstance(snap, dict):
             raise ValueError("snapshot: expected a dict from Fusion.snapshot()")
+        if snap.get("scene") == self.scene_name and snap.get("features") != self.features:
+            try:  # a snapshot of another of the scene's feature sets: adopt it
+                fs = self.scene.feature_set(snap.get("features"))
+            except (TypeError, ValueError):
+                fs = None
+            if fs is not None and list(fs.names) == snap.get("features"):
+                self._set_features(fs)
         if snap.get("scene") != self.scene_name or snap.get("features") != self.features:
             raise ValueError(
                 f"snapshot: for scene {snap.get('scene')!r} features {snap.get('features')}, "
@@ -618,14 +509,5 @@ class Fusion:
             "switches": self.switches,
             "waiting": len(self.waiting),
         }
-        if isinstance(est, KalmanBroyden):
-            out["covariance"] = est.covariance_summary()
-        if isinstance(est, Distributed):
-            out["units"] = {
-                "centres": est.centres.tolist(),
-                "jacobians": est.units.tolist(),
-                "winner": None if self.x is None else int(est.winner(self.x)),
-            }
-        if isinstance(est, Parametric):
-            out["parameters"] = est.parameters.tolist()
+        out.update(est.report(self.x))
         return out

@@ -16,7 +16,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sensorimotor.logic.fusion import FeatureSample, Fusion
+from sensorimotor.logic.fusion import Fusion
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import decode, encode
 from sensorimotor.scenes import make_scene
@@ -70,11 +70,11 @@ class Loop:
     def __init__(self, scene: str, sensors, method="kalman", params=None, servo=None, A0=None):
         self.scene = make_scene(scene)
         self.sensors = []
-        for i, s in enumerate(sensors):
-            kind, spec, options = (s, SensorSpec(seed=i), {}) if isinstance(s, str) else s
-            self.sensors.append(make_sensor(kind, scene, spec, **options))
         self.oracle = method == "oracle"
         self.fusion = Fusion(scene, "broyden" if self.oracle else method, params, A0)
+        for i, s in enumerate(sensors):
+            kind, spec, options = (s, SensorSpec(seed=i), {}) if isinstance(s, str) else s
+            self._add(make_sensor(kind, scene, spec, **options))
         self.servo = Servo(scene, **(servo or {}))
         self.seq = 0
         self.errors: list[float | None] = []
@@ -90,13 +90,9 @@ class Loop:
             r = s.sample(world)
             if r is None:
                 continue
-            names = list(s.feature_names)
-            self.fusion.on_features(
-                FeatureSample(
-                    s.id, r.t, r.state_seq, names, r.y, s.declared_sigma, s.calibration_id, r.reason
-                )
-            )
-            self.servo.on_features(s.id, r.t, r.state_seq, names, r.y, r.reason)
+            fs = s.features(r)
+            self.fusion.on_features(fs)
+            self.servo.on_features(fs)
         f = self.fusion
         A = sc.ground_truth_jacobian() if self.oracle else f.jacobian()
         self.servo.on_jacobian(f.features, f.task, A, "oracle" if self.oracle else f.method)
@@ -126,7 +122,12 @@ class Loop:
         gone.close()
         self.fusion.on_alive(old, False)
         self.servo.on_sensor_gone(old)
-        self.sensors.append(make_sensor(kind, self.scene.name, spec or SensorSpec(), **options))
+        self._add(make_sensor(kind, self.scene.name, spec or SensorSpec(), **options))
+
+    def _add(self, sensor) -> None:
+        """A sensor starts: it announces itself (its ``info``, as on the bus)."""
+        self.sensors.append(sensor)
+        self.fusion.on_info(sensor.id, sensor.info())
 
     def sensor(self, sensor_id: str):
         return next(s for s in self.sensors if s.id == sensor_id)

@@ -44,9 +44,13 @@ from typing import Any
 import numpy as np
 
 from sensorimotor import _validate as check
+from sensorimotor import defaults
 from sensorimotor.control import motor_action
-from sensorimotor.logic.fusion import SCENE_DEFAULTS
 from sensorimotor.maths import sat
+from sensorimotor.messages import Features
+from sensorimotor.scenes import FeatureSet, scene_class
+
+_D = defaults.CONTROLLER
 
 
 @dataclass
@@ -65,7 +69,8 @@ class Servo:
     Parameters
     ----------
     scene : str
-        Scene name: features, task coordinates, default target and error scale.
+        Scene name: features, task coordinates, default target and error scale (its
+        default feature set, until the Jacobian's rows are another of its sets).
     target : array_like, optional
         y* (default: the scene's reachable default target).
     gain : float
@@ -73,7 +78,8 @@ class Servo:
     limit : float or None
         Saturation of the scaled error (see the module notes); None disables it.
     damping : float
-        μ of damped least squares (0: the exact pseudo-inverse, an error if Â is singular).
+        μ of damped least squares (0: the exact pseudo-inverse, an error if Â is
+        singular; see :mod:`sensorimotor.defaults` for the default's reasons).
     stale_after : float
         Wall seconds after which features or the Jacobian are stale.
     converged_fraction : float
@@ -93,23 +99,20 @@ class Servo:
         self,
         scene: str,
         target=None,
-        gain: float = 0.3,
-        limit: float | None = 1.0,
-        damping: float = 0.0,
-        stale_after: float = 1.0,
-        converged_fraction: float = 0.05,
-        recover_after: int = 10,
-        probe_after: int = 10,
-        probe_fraction: float = 0.05,
+        gain: float = _D["gain"],
+        limit: float | None = _D["limit"],
+        damping: float = _D["damping"],
+        stale_after: float = _D["stale_after"],
+        converged_fraction: float = _D["converged_fraction"],
+        recover_after: int = _D["recover_after"],
+        probe_after: int = _D["probe_after"],
+        probe_fraction: float = _D["probe_fraction"],
         clock=time.monotonic,
     ):
-        if scene not in SCENE_DEFAULTS:
-            raise ValueError(f"scene: expected one of {sorted(SCENE_DEFAULTS)}, got {scene!r}")
-        d = SCENE_DEFAULTS[scene]
-        self.scene = scene
-        self.features, self.task = list(d.features), list(d.task)
-        self.m, self.n = len(self.features), len(self.task)
-        self.scale = np.asarray(d.feature_scale, dtype=float)
+        cls = scene_class(scene)
+        self.scene = cls
+        self.task = list(cls.task_names)
+        self.n = len(self.task)
         self.clock = clock
         self.latest: dict[str, Latest] = {}
         self.A: np.ndarray | None = None
@@ -139,10 +142,23 @@ class Servo:
         self.e0_norm: float | None = None
         self.status, self.reason = "holding", "no features yet"
         self.last_u = np.zeros(self.n)
+        self.gain = self.limit = self.damping = None
         self.set_gains(gain=gain, limit=limit, damping=damping)
         self.stale_after = _positive("stale_after", stale_after)
         self.converged_fraction = _positive("converged_fraction", converged_fraction)
-        self.set_target(d.target if target is None else target)
+        self._targets: dict[tuple[str, ...], np.ndarray] = {}  # y* set per feature set
+        self._use(cls.feature_set())
+        if target is not None:
+            self.set_target(target)
+
+    def _use(self, fs: FeatureSet) -> None:
+        """Servo the features of ``fs``, to the target last set for them, or its default."""
+        self.feature_set = fs
+        self.features = list(fs.names)
+        self.m = len(self.features)
+        self.scale = np.asarray(fs.scale, dtype=float)
+        self.target = self._targets.get(fs.names, np.asarray(fs.target, dtype=float))
+        self.e0_norm = None
 
     # ------------------------------------------------------------- settings
     def set_target(self, target) -> np.ndarray:
@@ -160,28 +176,38 @@ class Servo:
                 f"target: expected {self.m} finite numbers ({', '.join(self.features)}), got {got}"
             )
         self.target = y
+        self._targets[self.feature_set.names] = y
         self.e0_norm = None  # measured at the next features
         return y
 
-    def set_gains(self, gain=None, limit="keep", damping=None) -> dict[str, Any]:
-        if gain is not None:
-            self.gain = _positive("gain", gain, zero=True)
-        if limit != "keep":
-            self.limit = None if limit is None else _positive("limit", limit)
-        if damping is not None:
-            self.damping = _positive("damping", damping, zero=True)
+    def set_gains(self, **changes) -> dict[str, Any]:
+        """Set any of ``gain`` (λ), ``limit`` (the saturation; None: none) and ``damping``
+        (μ); one left out stays as it is.  ValueError naming the first bad one, before
+        anything changes."""
+        unknown = sorted(set(changes) - {"gain", "limit", "damping"})
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a gain (expected gain, limit, damping)")
+        new = {}
+        for name, value in changes.items():
+            if name == "limit" and value is None:
+                new[name] = None  # no saturation
+            else:
+                new[name] = _positive(name, value, zero=name != "limit")
+        for name, value in new.items():
+            setattr(self, name, value)
         return self.gains()
 
     def gains(self) -> dict[str, Any]:
         return {"gain": self.gain, "limit": self.limit, "damping": self.damping}
 
     # --------------------------------------------------------------- inputs
-    def on_features(self, sensor, t, state_seq, names, y, reason=None) -> None:
+    def on_features(self, fs: Features) -> None:
+        """The latest value of each feature a sensor measured (every name is kept: the
+        Jacobian may later be of another of the scene's feature sets)."""
         now = self.clock()
-        for k, name in enumerate(names):
-            if name in self.features:
-                v = None if y is None else float(y[k])
-                self.latest[name] = Latest(v, now, float(t), int(state_seq), sensor, reason)
+        for k, name in enumerate(fs.names):
+            v = None if fs.y is None else float(fs.y[k])
+            self.latest[name] = Latest(v, now, float(fs.t), int(fs.state_seq), fs.sensor, fs.reason)
 
     def on_sensor_gone(self, sensor: str) -> None:
         """Liveliness: a sensor's features are lost at once (not after a timeout)."""
@@ -190,7 +216,17 @@ class Servo:
                 self.latest[name] = Latest(None, lt.wall, lt.t, lt.state_seq, sensor, "sensor gone")
 
     def on_jacobian(self, features, names, A, method=None) -> None:
+        """The estimator's Â (rows ``features`` × columns ``names``).  Rows that are
+        another of the scene's feature sets switch the servo to it (the estimator follows
+        what its sensors announce); anything else is refused."""
         A = np.asarray(A, dtype=float)
+        if list(features) != self.features and list(names) == self.task:
+            try:
+                fs = self.scene.feature_set(features)
+            except (TypeError, ValueError):
+                fs = None
+            if fs is not None and list(fs.names) == list(features):
+                self._use(fs)
         if list(features) != self.features or list(names) != self.task:
             self.counts["rejected_jacobians"] += 1
             raise ValueError(

@@ -1,0 +1,193 @@
+"""The estimation methods by name: each maps to its constructor and its defaults.
+
+    est = build("kalman", A0, priors=scene.priors, noise=σ²)
+
+The defaults are the table in :mod:`sensorimotor.defaults`, completed from the scene's
+priors (``min_step``; the Kalman method's ``P0`` and ``process_noise``; the box the
+distributed units tile).  What an estimator can do is its class's to declare, not the
+caller's to guess (see :class:`~sensorimotor.estimation.base.Estimator`): ``needs_x``,
+``whole_vector``, ``can_inflate``.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sensorimotor import defaults
+from sensorimotor.estimation.base import Estimator
+from sensorimotor.estimation.distributed import Distributed, grid_centres
+from sensorimotor.estimation.instantaneous import Broyden, GradientDescent
+from sensorimotor.estimation.kalman import KalmanBroyden
+from sensorimotor.estimation.parametric import AffineRegressor, Parametric
+
+
+@dataclass(frozen=True)
+class Method:
+    """One estimation method the estimator service offers.
+
+    Attributes
+    ----------
+    name : str
+    cls : type
+        Its estimator class (the one whose constructor ``params`` are checked against).
+    defaults : callable
+        ``defaults(priors) -> dict``: its parameters before any the caller gives.
+    make : callable
+        ``make(A0, p, priors, context) -> Estimator``, with ``p`` the merged parameters.
+    extras : tuple of str
+        Parameters the method takes that are not its class's (the distributed ``grid``).
+    """
+
+    name: str
+    cls: type[Estimator]
+    defaults: Callable[[Any], dict[str, Any]]
+    make: Callable[..., Estimator]
+    extras: tuple[str, ...] = ()
+
+
+def _kalman(A0, p, priors, ctx) -> Estimator:
+    m, n = A0.shape
+    for k in ("P0", "process_noise"):
+        if isinstance(p[k], list):
+            p[k] = np.diag(np.asarray(p[k], dtype=float))
+    return KalmanBroyden(m, n, measurement_noise=ctx["noise"], A0=A0, **p)
+
+
+def _units(A0, p, priors, ctx, combined: bool) -> Estimator:
+    m, n = A0.shape
+    lo, hi = (np.asarray(b, dtype=float) for b in priors.box)
+    centres = grid_centres(lo, hi, [int(p.pop("grid"))] * n)
+    return Distributed(centres, m, A0=A0, combined=combined, **p)
+
+
+def _parametric(A0, p, priors, ctx) -> Estimator:
+    m, n = A0.shape
+    # The scene's structure: which coordinates each feature depends on (the ultrasound
+    # model: Hooke's law for φ, ω from the rotation); else all of them.
+    reg = ctx.get("regressor") or AffineRegressor(n, [range(n)] * m, features=ctx["features"])
+    # π per feature: [offset, A_i,S_i], the offset making L(x)π = y now.
+    x = np.zeros(n) if ctx.get("x") is None else np.asarray(ctx["x"], dtype=float)
+    y = A0 @ x if ctx.get("y") is None else np.asarray(ctx["y"], dtype=float)
+    pi0 = np.concatenate([[y[i] - A0[i, S] @ x[S], *A0[i, S]] for i, S in enumerate(reg.inputs)])
+    return Parametric(reg, pi0, **p)
+
+
+def _with(method: str, **scene_derived) -> dict[str, Any]:
+    return {**defaults.METHODS[method], **scene_derived}
+
+
+def _units_method(name: str, combined: bool) -> Method:
+    """The distributed units, minimising Wˡ; or, ``combined``, the winner Hˡ = V + Wˡ."""
+    return Method(
+        name,
+        Distributed,
+        lambda pr: _with(name, min_step=pr.min_step),
+        lambda A0, p, pr, ctx: _units(A0, p, pr, ctx, combined=combined),
+        extras=("grid",),
+    )
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method(
+            "broyden",
+            Broyden,
+            lambda pr: _with("broyden", min_step=pr.min_step),
+            lambda A0, p, pr, ctx: Broyden(*A0.shape, A0=A0, **p),
+        ),
+        Method(
+            "gradient",
+            GradientDescent,
+            lambda pr: _with("gradient", min_step=pr.min_step),
+            lambda A0, p, pr, ctx: GradientDescent(*A0.shape, A0=A0, **p),
+        ),
+        Method(
+            "kalman",
+            KalmanBroyden,
+            lambda pr: _with("kalman", P0=list(pr.P0), process_noise=list(pr.Q)),
+            _kalman,
+        ),
+        _units_method("distributed", combined=False),
+        Method(
+            "parametric",
+            Parametric,
+            lambda pr: _with("parametric"),
+            _parametric,
+        ),
+        _units_method("combined", combined=True),
+    )
+}
+
+#: Constructor arguments the registry sets itself, never from ``params``.
+_OWN = {"self", "m", "n", "A0", "measurement_noise", "centres", "regressor", "pi0", "combined"}
+
+
+def method(name: str) -> Method:
+    """The method called ``name``; ValueError naming it otherwise."""
+    if name not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {name!r}")
+    return METHODS[name]
+
+
+def parameters(name: str, given: dict[str, Any], priors) -> dict[str, Any]:
+    """The method's defaults overridden by ``given``; ValueError naming any parameter the
+    method does not take."""
+    spec = method(name)
+    base = spec.defaults(priors)
+    allowed = (set(inspect.signature(spec.cls).parameters) - _OWN) | set(base) | set(spec.extras)
+    unknown = sorted(set(given) - allowed)
+    if unknown:
+        raise ValueError(
+            f"params: {', '.join(unknown)} not parameters of {name} "
+            f"(expected some of {', '.join(sorted(allowed))})"
+        )
+    return {**base, **given}
+
+
+def build(
+    name: str,
+    A0,
+    *,
+    priors,
+    noise: np.ndarray,
+    params: dict[str, Any] | None = None,
+    features=None,
+    regressor=None,
+    x=None,
+    y=None,
+) -> Estimator:
+    """An estimator for method ``name``, starting from the Jacobian ``A0`` (m, n).
+
+    Parameters
+    ----------
+    priors : EstimatorPriors
+        The scene's (``min_step``, ``P0``, ``Q``, ``box``).
+    noise : ndarray, shape (m,)
+        Measurement variance per feature (the Kalman method's default).
+    params : dict, optional
+        Overrides of the method's defaults (ValueError naming an unknown one).
+    features : list of str, optional
+        Feature names (the parametric model's regressor names its parameters by them).
+    regressor : AffineRegressor, optional
+        The scene's structure for the parametric model; default affine in all of x.
+    x, y : array_like, optional
+        The configuration and features now: they seed the parametric model so that
+        L(x)π = y and ∂(Lπ)/∂x = A0.
+    """
+    A0 = np.asarray(A0, dtype=float)
+    p = parameters(name, dict(params or {}), priors)
+    m = A0.shape[0]
+    context = {
+        "noise": noise,
+        "features": list(features) if features is not None else [f"y{i}" for i in range(m)],
+        "regressor": regressor,
+        "x": x,
+        "y": y,
+    }
+    return method(name).make(A0, p, priors, context)

@@ -1,0 +1,201 @@
+"""Case 2: an ultrasound probe on soft tissue, with a force/torque sensor and a camera.
+
+Everything the other layers know of this scene is stated here: the MJCF
+(``ultrasound.xml`` beside this file), the probe's task coordinates and the position
+interface, the features (the inclusion's image location μ, the normal force φ, the
+probe's tilt ω), the estimators' priors, the structure of the parametric model, the
+sensors the scene has and what each measures in it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from sensorimotor.estimation.parametric import AffineRegressor
+from sensorimotor.maths import rotvec
+from sensorimotor.perception import depth as depthcam
+from sensorimotor.perception import probe as probe_features
+from sensorimotor.scenes.base import EstimatorPriors, FeatureSet, Scene, SensorSetup
+
+# Truth at home ≈ [[-4600, 0, 0, 0, 180, 0], [0, 0, -3500, 0, 0, 0], [0, 0, 0, 0, 0.87, 0]].
+FEATURES = FeatureSet(
+    names=probe_features.FEATURES,
+    units=probe_features.UNITS,
+    scale=(10.0, 2.0, 0.05),
+    A0=(
+        (-2000.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, -1500.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0, 0.0, 0.4, 0.0),
+    ),
+    target=(168.0, 12.0, -0.05),
+)
+
+PRIORS = EstimatorPriors(
+    P0=(1e6, 1e6, 1e6, 1e3, 1e3, 1e3),
+    Q=(1e3, 1e3, 1e3, 1.0, 1.0, 1.0),
+    min_step=5e-4,
+    box=((0.45, -0.05, 0.085, -0.4, -0.4, -0.4), (0.55, 0.05, 0.112, 0.4, 0.4, 0.4)),
+)
+
+
+# ------------------------------------------------------------------ sensors
+def camera_setup() -> SensorSetup:
+    """The depth camera: the tissue's surface plane, then the probe's tilt ω from it, the
+    normal reaching the world through the camera's believed extrinsics."""
+
+    def measure(cam) -> np.ndarray:
+        n_cam = depthcam.fit_plane(cam.cloud())
+        R_cal, _ = cam.frame(believed=True)
+        R_probe, _ = cam.scene.probe_frame()
+        return np.array([probe_features.probe_orientation(R_probe, R_cal @ n_cam)])
+
+    return SensorSetup("orientation", ("omega",), ("rad",), (0.002,), measure)
+
+
+def tracker_setup() -> SensorSetup:
+    """Probe and surface markers: ω directly from geometry."""
+
+    def measure(tr) -> np.ndarray:
+        sc = tr.scene
+        R_probe, _ = sc.probe_frame()
+        return np.array([probe_features.probe_orientation(R_probe, sc.surface_normal())])
+
+    return SensorSetup("orientation", ("omega",), ("rad",), (0.004,), measure)
+
+
+def force_setup() -> SensorSetup:
+    """φ from the wrist force/torque sensor.  MuJoCo's force sensor gives the force on the
+    probe's body from its parent, in the sensor site's frame; at rest that balances the
+    tissue's push, so the push along the surface normal n is φ = −(R_ft f)·n."""
+
+    def measure(ft) -> np.ndarray:
+        sc = ft.scene
+        f = ft.mirror.sensordata["ft_force"]
+        R = sc.data.site("ft").xmat.reshape(3, 3)
+        return np.array([-(R @ f) @ sc.surface_normal()])
+
+    return SensorSetup("force", ("phi",), ("N",), (0.05,), measure)
+
+
+def ultrasound_setup() -> SensorSetup:
+    """μ: the inclusion's lateral pixel in the probe's B-mode image, with speckle-like
+    (Rayleigh) noise; when the inclusion leaves the image it reports the loss."""
+
+    def measure(us) -> np.ndarray:
+        sc = us.scene
+        R, t = sc.probe_frame()
+        target = sc.data.geom("inclusion").xpos
+        return np.array([probe_features.image_location(target, R, t, sc.image)])
+
+    return SensorSetup("ultrasound", ("mu",), ("px",), (1.0,), measure, noise_model="speckle")
+
+
+# -------------------------------------------------------------------- scene
+class UltrasoundScene(Scene):
+    """A 6-DOF gantry arm pressing an ultrasound probe on soft tissue (n = 6, m = 3).
+
+    x = (p_x, p_y, p_z, r_x, r_y, r_z): the probe face's position and its rotation
+    vector from the home orientation (world frame); y = (μ, φ, ω): the inclusion's
+    lateral pixel in the image, the normal force on the tissue, the probe's tilt from the
+    surface normal in its image plane.  Parameter ``tissue_stiffness`` (N/m, nominal).
+    """
+
+    name = "ultrasound"
+    xml = "ultrasound.xml"
+    task_names = ("px", "py", "pz", "rx", "ry", "rz")
+    arm_joints = ("x", "y", "z", "yaw", "pitch", "roll")
+    max_step = (0.005, 0.005, 0.002, 0.03, 0.03, 0.03)
+    workspace = ((-0.05, -0.05, -0.012, -0.4, -0.4, -0.4), (0.05, 0.05, 0.015, 0.4, 0.4, 0.4))
+    fd_step = (1e-4, 1e-4, 5e-5, 5e-4, 5e-4, 5e-4)
+    PARAMS: ClassVar[dict[str, float]] = {"tissue_stiffness": 3000.0, "indentation": 0.003}
+    image = probe_features.UltrasoundImage()
+    feature_sets = (FEATURES,)
+    priors = PRIORS
+    sensors: ClassVar[dict[str, Callable[..., SensorSetup]]] = {
+        "camera": camera_setup,
+        "tracker": tracker_setup,
+        "force": force_setup,
+        "ultrasound": ultrasound_setup,
+    }
+    services = ("camera", "force", "ultrasound")
+
+    @classmethod
+    def regressor(cls, fs: FeatureSet) -> AffineRegressor:
+        """The ultrasound case, for x = (p_x, p_y, p_z, r_x, r_y, r_z), the probe's
+        position and small rotation, all in the tissue's frame (z along the outward
+        surface normal):
+
+        - μ, the inclusion's image location: an affine image displacement in the pose;
+        - φ, the normal force: Hooke's law, φ = k (z_s − p_z) = π₀ + π₁ p_z;
+        - ω, the probe's orientation to the surface: affine in the rotation (r_x, r_y, r_z).
+        """
+        inputs = {"mu": range(6), "phi": [2], "omega": [3, 4, 5]}
+        return AffineRegressor(6, [inputs[f] for f in fs.names], features=list(fs.names))
+
+    def _apply_params(self) -> None:
+        # Hooke's law: the surface's spring, N/m; damped near critically for its mass.
+        j = self.model.joint("tissue")
+        k = self.params["tissue_stiffness"]
+        self.model.jnt_stiffness[j.id] = k
+        mass = self.model.body_mass[self.model.body("surface").id]
+        self.model.dof_damping[j.dofadr[0]] = 2.0 * np.sqrt(k * max(mass, 0.05)) * 4.0
+
+    def _home_task(self) -> np.ndarray:
+        d = self._kin
+        mujoco.mj_resetData(self.model, d)
+        mujoco.mj_kinematics(self.model, d)
+        self._R_home = d.site("probe").xmat.reshape(3, 3).copy()
+        top = d.site("surface").xpos[2]  # the surface at rest
+        p = d.site("probe").xpos.copy()
+        p[2] = top - self.params["indentation"]
+        return np.array([*p, 0.0, 0.0, 0.0])
+
+    def _settle_steps(self) -> int:
+        return 500
+
+    def task(self, data=None) -> np.ndarray:
+        d = self.data if data is None else data
+        if not hasattr(self, "_probe_id"):
+            self._probe_id = self.model.site("probe").id
+        p = self._probe_id
+        R = d.site_xmat[p].reshape(3, 3)
+        x = np.empty(6)
+        x[:3] = d.site_xpos[p]
+        x[3:] = rotvec(R @ self._R_home.T)
+        return x
+
+    def surface_normal(self, data=None) -> np.ndarray:
+        """The tissue surface's outward normal, world frame, shape (3,)."""
+        d = self.data if data is None else data
+        return d.site("surface").xmat.reshape(3, 3)[:, 2]
+
+    def probe_frame(self, data=None):
+        d = self.data if data is None else data
+        s = d.site("probe")
+        return s.xmat.reshape(3, 3).copy(), s.xpos.copy()
+
+    def contact_force(self, data=None) -> float:
+        """Total normal force between the probe and the tissue, N."""
+        d = self.data if data is None else data
+        tissue, tip = self.model.geom("tissue").id, self.model.geom("probe_tip").id
+        f = np.zeros(6)
+        total = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if {c.geom1, c.geom2} == {tissue, tip}:
+                mujoco.mj_contactForce(self.model, d, i, f)
+                total += f[0]
+        return total
+
+    def features(self, data=None) -> np.ndarray:
+        d = self.data if data is None else data
+        R, t = self.probe_frame(d)
+        mu = probe_features.image_location_unchecked(d.geom("inclusion").xpos, R, t, self.image)
+        normal = d.site("surface").xmat.reshape(3, 3)[:, 2]
+        phi = self.contact_force(d)
+        omega = probe_features.probe_orientation(R, normal)
+        return np.array([mu, phi, omega])

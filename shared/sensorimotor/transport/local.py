@@ -1,0 +1,180 @@
+"""A stack of local service processes on loopback, for tests and benchmarks.
+
+    stack = LocalStack("bench")
+    stack.start("router")
+    stack.start("sim", "--scene", "beam", "--mode", "lockstep")
+    stack.connect()
+    stack.wait_alive("sim")
+    ok, state = stack.query("sim/control?format=json", b'{"op": "status"}')
+    stack.close()
+
+Every session here is a client of one router on ``tcp/127.0.0.1:<free port>`` with
+multicast scouting off, so that parallel stacks never meet.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+#: The checkout's root (services/ and shared/ beside each other), when run from one.
+ROOT = Path(__file__).resolve().parents[3]
+
+
+class NoReply(LookupError):  # noqa: N818 (a condition, not an error of the caller)
+    """A query that nothing answered."""
+
+
+class StopFailed(RuntimeError):  # noqa: N818
+    """A service that did not stop on SIGINT."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def client_config(endpoint: str) -> zenoh.Config:
+    """A Zenoh client configuration for ``endpoint``, multicast scouting off."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class LocalStack:
+    """Services started as local processes around one router, for tests and benchmarks;
+    ``client`` is a plain Zenoh client session (scouting off) once :meth:`connect`-ed.
+
+    Each service runs as ``python -m services.<name>.main --robot <robot> --connect
+    <endpoint>`` (the router: ``--listen``), its output piped (or discarded, ``quiet``).
+    """
+
+    def __init__(self, robot: str, quiet: bool = False):
+        #: quiet: discard the services' output (long runs must not fill a pipe)
+        self.quiet = quiet
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.robot = robot
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.client = None
+
+    def start(self, service: str, *args: str, name: str | None = None, env=None):
+        name = name or service
+        extra = [] if service == "router" else ["--connect", self.endpoint]
+        if service == "router":
+            extra = ["--listen", self.endpoint]
+        e = dict(
+            os.environ,
+            PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}",
+            PYTHONUNBUFFERED="1",
+            **(env or {}),
+        )
+        self.procs[name] = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                f"services.{service}.main",
+                "--robot",
+                self.robot,
+                *extra,
+                *args,
+            ],
+            cwd=ROOT,
+            env=e,
+            stdout=subprocess.DEVNULL if self.quiet else subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        return self.procs[name]
+
+    def connect(self, timeout: float = 15.0):
+        """Open the client, retrying while the router starts."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.client = zenoh.open(client_config(self.endpoint))
+                return self.client
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+
+    def wait_alive(self, *services: str, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            replies = self.client.liveliness().get(
+                f"sensorimotor/{self.robot}/alive/*", timeout=1.0
+            )
+            have = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+            if set(services) <= have:
+                return
+            time.sleep(0.1)
+        raise TimeoutError(f"not alive after {timeout} s: {set(services) - have}; {self.output()}")
+
+    def key(self, rest: str) -> str:
+        return f"sensorimotor/{self.robot}/{rest}"
+
+    def query(self, rest: str, payload=None, timeout: float = 10.0):
+        """One reply: (ok, body) with body parsed from JSON when ?format=json."""
+        kwargs = {} if payload is None else {"payload": payload}
+        replies = list(self.client.get(self.key(rest), timeout=timeout, **kwargs))
+        if not replies:
+            raise NoReply(f"no reply to {rest}")
+        r = replies[0]
+        raw = (r.ok or r.err).payload.to_bytes()
+        try:
+            body = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            import msgpack
+
+            body = msgpack.unpackb(raw, raw=False)
+        return r.ok is not None, body
+
+    def output(self) -> str:
+        return "; ".join(f"{n}: rc={p.poll()}" for n, p in self.procs.items())
+
+    def stop(self, name: str, timeout: float = 10.0) -> str:
+        p = self.procs.pop(name)
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+        try:
+            out, _ = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            out, _ = p.communicate()
+            raise StopFailed(f"{name} did not stop on SIGINT: {out}") from None
+        return out
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        for name in [n for n in self.procs if n != "router"] + (
+            ["router"] if "router" in self.procs else []
+        ):
+            try:
+                self.stop(name)
+            except StopFailed:
+                pass
+
+
+def wait_for(pred, timeout: float = 10.0, what: str = "condition"):
+    """Poll ``pred`` until it returns something true (returned), or TimeoutError."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.005)
+    raise TimeoutError(f"timed out waiting for {what}")
