@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from sensorimotor import config, defaults
+from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.logic.servo import Servo
@@ -71,7 +71,7 @@ class ControllerSettings:
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
-    scene: str = "beam"
+    scene: str = scenes.DEFAULT
     target: list[float] | None = None
     gain: float = _D["gain"]
     limit: float | None = _D["limit"]
@@ -166,8 +166,9 @@ class ControllerService:
                 f'target: missing; expected {{"target": [{", ".join(self.servo.features)}]}}'
             )
         y = self.servo.set_target(request["target"])
-        log.info("target %s", np.round(y, 6).tolist())
-        return {"ok": True, "target": y.tolist(), "features": self.servo.features}
+        names = self.servo.target_features
+        log.info("target %s (%s)", np.round(y, 6).tolist(), ", ".join(names))
+        return {"ok": True, "target": y.tolist(), "features": names}
 
     def on_target_put(self, sample) -> None:
         try:

@@ -23,7 +23,7 @@ from typing import Any
 
 import zenoh
 
-from sensorimotor import config, defaults
+from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
@@ -70,7 +70,7 @@ class EstimatorSettings:
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
-    scene: str = "beam"
+    scene: str = scenes.DEFAULT
     method: str = _D["method"]
     params: dict[str, Any] = dataclasses.field(default_factory=dict)
     A0: list[list[float]] | None = None
@@ -182,7 +182,10 @@ class EstimatorService:
         except MessageError as exc:
             log.warning("sensor %s: unreadable info: %s", sensor, exc)
             return
+        before = self.fusion.features
         self.fusion.on_info(sensor, info)
+        if self.fusion.features != before:
+            log.info("features %s → %s (%s announces them)", before, self.fusion.features, sensor)
 
     # --------------------------------------------------------------- outputs
     def publish(self) -> None:

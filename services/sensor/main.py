@@ -25,7 +25,7 @@ import logging
 import time
 from typing import Any
 
-from sensorimotor import config
+from sensorimotor import config, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import MessageError, decode, encode
@@ -42,7 +42,7 @@ class SensorServiceSettings:
     samples, pos, quat; force: bias; tracker: marker_noise, pos, quat)."""
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
-    scene: str = "beam"
+    scene: str = scenes.DEFAULT
     sensor: SensorSpec = dataclasses.field(default_factory=SensorSpec)
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
 

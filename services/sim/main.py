@@ -25,7 +25,7 @@ import math
 import queue
 import time
 
-from sensorimotor import config
+from sensorimotor import config, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, decode, parse_request
@@ -42,7 +42,7 @@ class SimSettings:
     """Settings of the sim service (section names as in TOML: [bus], params = {...})."""
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
-    scene: str = "beam"
+    scene: str = scenes.DEFAULT
     mode: str = "lockstep"
     control_period: float = 0.05
     command_timeout: float = 0.5

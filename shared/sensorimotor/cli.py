@@ -207,12 +207,12 @@ def _up_arguments(a: argparse.Namespace) -> dict[str, list[str]]:
 def _scene_of(a: argparse.Namespace) -> str:
     """``--scene``, else ``SENSORIMOTOR_SCENE``, else the beam; ValueError naming where a
     bad one came from."""
-    from sensorimotor.scenes import SCENES
+    from sensorimotor.scenes import DEFAULT, SCENES
 
     if a.scene is not None:
         where, scene = "--scene", a.scene
     else:
-        where, scene = "SENSORIMOTOR_SCENE", os.environ.get("SENSORIMOTOR_SCENE", "beam")
+        where, scene = "SENSORIMOTOR_SCENE", os.environ.get("SENSORIMOTOR_SCENE", DEFAULT)
     if scene not in SCENES:
         raise ValueError(f"{where}: expected one of {', '.join(sorted(SCENES))}, got {scene!r}")
     return scene

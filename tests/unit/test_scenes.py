@@ -169,7 +169,7 @@ def test_beam_workspace_keeps_the_inextensible_beam_from_stretching(beam):
     assert np.linalg.norm(beam.x_target[:3] - clamp) <= beam.beam_length
 
 
-@pytest.mark.parametrize("name", ["beam", "ultrasound"])
+@pytest.mark.parametrize("name", ["beam", "ultrasound", "planar"])
 def test_lockstep_runs_are_bitwise_deterministic(name):
     runs = []
     for _ in range(2):
@@ -183,7 +183,7 @@ def test_lockstep_runs_are_bitwise_deterministic(name):
     assert runs[0][2].tobytes() == runs[1][2].tobytes()
 
 
-@pytest.mark.parametrize("name", ["beam", "ultrasound"])
+@pytest.mark.parametrize("name", ["beam", "ultrasound", "planar"])
 def test_ground_truth_jacobian_matches_finite_differences_of_the_features(name):
     """Columns of sim/jacobian against features after ±5h steps on the live scene."""
     scene = make_scene(name)
@@ -246,7 +246,7 @@ def _subnormal(a: np.ndarray) -> int:
     return int(np.count_nonzero((a > 0) & (a < np.finfo(float).tiny)))
 
 
-@pytest.mark.parametrize("name", ["beam", "ultrasound"])
+@pytest.mark.parametrize("name", ["beam", "ultrasound", "planar"])
 def test_a_resting_robot_never_decays_into_subnormal_numbers(name):
     """The ultrasound arm's servoed-to-zero joints decay geometrically; without the flush
     their positions and velocities are subnormal after ~12 s of sim time (and every

@@ -162,22 +162,31 @@ class Servo:
 
     # ------------------------------------------------------------- settings
     def set_target(self, target) -> np.ndarray:
-        """Set y*; ValueError naming the field when it is not m finite numbers."""
+        """Set y* of the features servoed now, or of the one other feature set of the scene
+        with that many features (kept until the servo uses that set: a stack started with
+        the planar tracker's two points gets its 4-number target before the estimator's
+        Jacobian has 4 rows).  ValueError naming the field when it is neither."""
         try:
             y = np.asarray(target, dtype=float)
         except (TypeError, ValueError):
             y = None
-        if y is None or y.shape != (self.m,) or not np.isfinite(y).all():
+        fs = self.feature_set
+        if y is not None and y.ndim == 1 and y.size != self.m:
+            others = [f for f in self.scene.feature_sets if f.m == y.size]
+            fs = others[0] if len(others) == 1 else fs
+        if y is None or y.shape != (fs.m,) or not np.isfinite(y).all():
             got = "non-numbers" if y is None else f"shape {y.shape}"
-            if y is not None and y.shape == (self.m,):
+            if y is not None and y.shape == (fs.m,):
                 got = "non-finite values"
             self.counts["rejected_targets"] += 1
             raise ValueError(
                 f"target: expected {self.m} finite numbers ({', '.join(self.features)}), got {got}"
             )
-        self.target = y
-        self._targets[self.feature_set.names] = y
-        self.e0_norm = None  # measured at the next features
+        self._targets[fs.names] = y
+        self.target_features = list(fs.names)
+        if fs is self.feature_set:
+            self.target = y
+            self.e0_norm = None  # measured at the next features
         return y
 
     def set_gains(self, **changes) -> dict[str, Any]:

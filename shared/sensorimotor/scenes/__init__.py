@@ -27,6 +27,9 @@ SCENES: dict[str, type[Scene]] = {
     cls.name: cls for cls in (BeamScene, UltrasoundScene, PlanarScene)
 }
 
+#: The scene a service runs when none is named: the paper's first case study.
+DEFAULT = BeamScene.name
+
 
 def scene_class(name: str) -> type[Scene]:
     """The class of scene ``name``: its facts, without loading its physics; ValueError
@@ -97,13 +100,14 @@ def check_complete(cls: type[Scene]) -> list[str]:
     for kind in cls.services:
         if kind not in cls.sensors:
             problems.append(f"services: {kind} is not one of the scene's sensors")
-    covered = {f for kind in cls.services for f in cls.sensors[kind]().features}
+    covered = {f for k in cls.services if k in cls.sensors for f in cls.sensors[k]().features}
     if cls.sensors and not set(cls.feature_set().names) <= covered:
         problems.append("services: the sensors started do not measure every default feature")
     return problems
 
 
 __all__ = [
+    "DEFAULT",
     "SCENES",
     "BeamScene",
     "CommandReport",

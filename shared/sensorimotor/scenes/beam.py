@@ -32,8 +32,10 @@ SHAPE = FeatureSet(
 #: the camera's ``output="samples"``.  The truth at home is dominated by p_x and p_z
 #: (columns ≈ [0.24, −1.0, 0.44, −1.8, 0.63, −0.87, 0.91, −0.03] and
 #: [−0.03, 0.12, −0.09, 0.43, −0.04, 0.81, 0, 0.94]); p_y and the pitch move the points
-#: 1% as much, so the crude guess leaves them at zero.  The default target is the shape
-#: after (+3 cm, 0, +3 cm, 0) from home: reachable, so the residual η can reach 0.
+#: 1% as much, so the crude guess leaves them at zero.  The default target is what the
+#: camera's own pipeline (noise-free, 320×240) measures after (+3 cm, 0, +3 cm, 0) from
+#: home: reachable, so the residual η can reach 0.  (The true centreline's points differ
+#: from the depth surface's by up to 4 mm: a target from the geometry left η ≈ 6% of e₀.)
 SAMPLES = FeatureSet(
     names=tuple(f"{c}{i}" for i in range(1, 5) for c in "xy"),
     units=("m",) * 8,
@@ -48,7 +50,7 @@ SAMPLES = FeatureSet(
         (1.0, 0.0, 0.0, 0.0),
         (0.0, 0.0, 1.0, 0.0),
     ),
-    target=(0.1183, -0.0983, 0.0339, -0.1173, -0.0434, -0.0741, -0.1194, -0.0307),
+    target=(0.1168, -0.098, 0.0336, -0.116, -0.0427, -0.0739, -0.1166, -0.032),
 )
 
 PRIORS = EstimatorPriors(

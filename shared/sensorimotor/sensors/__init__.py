@@ -22,12 +22,7 @@ from sensorimotor.sensors.base import (
 )
 from sensorimotor.sensors.kinds import Camera, Force, Tracker, Ultrasound
 
-SENSORS: dict[str, type[Sensor]] = {
-    "camera": Camera,
-    "tracker": Tracker,
-    "force": Force,
-    "ultrasound": Ultrasound,
-}
+SENSORS: dict[str, type[Sensor]] = {cls.kind: cls for cls in (Camera, Tracker, Force, Ultrasound)}
 
 
 def make_sensor(kind: str, scene: str, spec: SensorSpec, **options) -> Sensor:
