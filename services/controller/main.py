@@ -88,6 +88,10 @@ class ControllerSettings:
         scene_class(self.scene)  # a known scene, or a ValueError naming it
 
 
+#: This service's settings (``sensorimotor up`` checks the environment against them).
+Settings = ControllerSettings
+
+
 class ControllerService:
     def __init__(self, settings: ControllerSettings, session):
         s = settings

@@ -89,6 +89,10 @@ class EstimatorSettings:
             raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
 
 
+#: This service's settings (``sensorimotor up`` checks the environment against them).
+Settings = EstimatorSettings
+
+
 class EstimatorService:
     def __init__(self, settings: EstimatorSettings, session):
         self.settings = settings

@@ -5,7 +5,9 @@
 """
 
 from sensorimotor.transport.bus import run_and_exit
-from services.sensor.main import main
+from services.sensor.main import Settings, main
+
+__all__ = ["Settings", "main"]
 
 if __name__ == "__main__":
     run_and_exit(lambda: main("force"))

@@ -29,6 +29,10 @@ class RouterSettings:
     )
 
 
+#: This service's settings (``sensorimotor up`` checks the environment against them).
+Settings = RouterSettings
+
+
 def main(settings: RouterSettings) -> int:
     with open_session(settings.bus) as session, StopSignal() as stop:
         token = session.liveliness().declare_token(Keys(settings.bus.robot).alive("router"))

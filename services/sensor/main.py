@@ -51,6 +51,10 @@ class SensorServiceSettings:
             raise ValueError(f"scene: expected one of {sorted(SCENES)}, got {self.scene!r}")
 
 
+#: This service's settings (``sensorimotor up`` checks the environment against them).
+Settings = SensorServiceSettings
+
+
 class SensorService:
     """One sensor on the bus; the loop is :meth:`run`."""
 

@@ -63,6 +63,10 @@ class SimSettings:
             raise ValueError(f"speed: expected a number >= 0, got {self.speed!r}")
 
 
+#: This service's settings (``sensorimotor up`` checks the environment against them).
+Settings = SimSettings
+
+
 class Sim:
     """The service: a scene, the session's endpoints, and the loop that drives them."""
 

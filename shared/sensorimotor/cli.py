@@ -241,6 +241,21 @@ def cmd_up(a: argparse.Namespace) -> int:
         missing = [s for s in scene_services(a.scene) if s not in have]
         if missing:
             print(f"[up] not in this checkout yet: {', '.join(missing)}", flush=True)
+    try:
+        import importlib
+
+        from sensorimotor.config import unknown_environment
+
+        classes = [
+            importlib.import_module(f"services.{n}.main").Settings for n in ["router", *wanted]
+        ]
+    except (ImportError, AttributeError) as exc:
+        print(f"sensorimotor up: cannot read the services' settings: {exc}", file=sys.stderr)
+        return 2
+    unknown = unknown_environment(classes)
+    if unknown:
+        print("sensorimotor up: " + "\n  ".join(["the environment:", *unknown]), file=sys.stderr)
+        return 2
     stray = sorted(set(per_service) - set(wanted))
     if stray:
         print(

@@ -5,8 +5,13 @@ Each service declares one dataclass of settings (sections are nested dataclasses
 
 1. the dataclass defaults;
 2. a TOML file (``--config`` or ``SENSORIMOTOR_CONFIG``), whose tables are sections;
-3. environment variables ``SENSORIMOTOR_<SECTION>_<KEY>`` (values parsed as JSON when
-   they parse, else taken as strings), e.g. ``SENSORIMOTOR_BUS_CONNECT='["tcp/r:7447"]'``;
+3. environment variables: ``SENSORIMOTOR_<KEY>`` for a top-level setting, e.g.
+   ``SENSORIMOTOR_SCENE=ultrasound`` or ``SENSORIMOTOR_GAIN=0.5``, and
+   ``SENSORIMOTOR_<SECTION>_<KEY>`` for a setting in a section, e.g.
+   ``SENSORIMOTOR_BUS_CONNECT='["tcp/r:7447"]'`` (values parsed as JSON when they
+   parse, else taken as strings).  Every service reads the variables that name its own
+   settings; one that names a setting of no service is refused by ``sensorimotor up``
+   (:func:`unknown_environment`);
 4. explicit overrides, e.g. from argparse, as ``{"bus.robot": "arm1"}``.
 
 An unknown key at any stage is an error that names it; so is a value of the wrong type.
@@ -208,6 +213,41 @@ def _env_layer(cls, environ) -> dict:
 
     walk(cls, [])
     return _nest(flat)
+
+
+def environment_names(cls) -> dict[str, str]:
+    """The environment variable of every setting of ``cls``: name -> dotted setting."""
+    out: dict[str, str] = {}
+
+    def walk(c, path: list[str]):
+        for key, hint in _hints(c).items():
+            if dataclasses.is_dataclass(hint):
+                walk(hint, [*path, key])
+            else:
+                out[ENV_PREFIX + "_".join([*path, key]).upper()] = ".".join([*path, key])
+
+    walk(cls, [])
+    return out
+
+
+def unknown_environment(classes, environ=None) -> list[str]:
+    """``SENSORIMOTOR_*`` variables in ``environ`` that name a setting of none of
+    ``classes`` (``SENSORIMOTOR_CONFIG``, the file, aside), each with what it may have
+    meant: a variable silently ignored is a setting silently not applied."""
+    import difflib
+
+    environ = os.environ if environ is None else environ
+    known = {ENV_PREFIX + "CONFIG"}
+    for cls in classes:
+        known |= set(environment_names(cls))
+    out = []
+    for var in sorted(v for v in environ if v.startswith(ENV_PREFIX) and v not in known):
+        # SENSORIMOTOR_CONTROLLER_GAIN: the known variable it ends with, else a near one
+        near = [k for k in sorted(known) if var.endswith("_" + k[len(ENV_PREFIX) :])]
+        near = near or difflib.get_close_matches(var, sorted(known), n=1)
+        hint = f"; did you mean {near[0]}?" if near else ""
+        out.append(f"{var}: names no setting of these services{hint}")
+    return out
 
 
 def service_arguments(description: str, scenes=None):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -142,3 +143,64 @@ def _running(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+@pytest.mark.parametrize(
+    ("env", "args", "message"),
+    [
+        ({"SENSORIMOTOR_SCENE": "moon"}, [], "SENSORIMOTOR_SCENE: expected one of beam, planar"),
+        (
+            {"SENSORIMOTOR_CONTROLLER_GAIN": "0.5"},
+            [],
+            "SENSORIMOTOR_CONTROLLER_GAIN: names no setting of these services; "
+            "did you mean SENSORIMOTOR_GAIN?",
+        ),
+        ({}, ["--method", "magic"], "--method: expected one of broyden"),
+        ({}, ["--option", "output=samples"], "--option: expected KIND.NAME=VALUE"),
+        ({}, ["--option", "force.bias=1"], "arguments for force, which this stack does not start"),
+    ],
+)
+def test_up_refuses_bad_settings_before_starting_anything(port, env, args, message):
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sensorimotor.cli",
+            "up",
+            "--router",
+            f"tcp/127.0.0.1:{port}",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**{k: v for k, v in os.environ.items() if not k.startswith("SENSORIMOTOR_")}, **env},
+    )
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert message in out.stderr
+    assert "[up] started" not in out.stdout
+
+
+def test_up_honours_sensorimotor_scene(port):
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SENSORIMOTOR_")}
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "scenetest"),
+            *("--router", endpoint, "--services", "sim"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**env, "SENSORIMOTOR_SCENE": "planar"},
+    )
+    try:
+        assert "sim" in alive(endpoint, "scenetest", {"router", "sim"})
+        with zenoh.open(client_config(endpoint)) as s:
+            replies = list(
+                s.get("sensorimotor/scenetest/sim/control?format=json", payload=b'{"op": "status"}')
+            )
+        assert json.loads(replies[0].ok.payload.to_bytes())["scene"] == "planar"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)

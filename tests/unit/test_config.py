@@ -76,3 +76,78 @@ def test_keys_follow_the_contract():
         Keys("*")
     with pytest.raises(ValueError, match="not a sensor key of robot 'arm1'"):
         k.sensor_of("sensorimotor/arm2/sensors/x/features")
+
+
+def test_every_layer_reaches_a_real_services_setting(tmp_path, monkeypatch):
+    """defaults (the table) → file → environment → command line, on the controller."""
+    from sensorimotor import defaults
+    from services.controller.main import parse
+
+    for var in [v for v in __import__("os").environ if v.startswith("SENSORIMOTOR_")]:
+        monkeypatch.delenv(var)
+    f = tmp_path / "c.toml"
+    f.write_text("gain = 0.4\n")
+    assert parse([]).gain == defaults.CONTROLLER["gain"]
+    assert parse(["--config", str(f)]).gain == 0.4
+    monkeypatch.setenv("SENSORIMOTOR_GAIN", "0.5")
+    assert parse(["--config", str(f)]).gain == 0.5
+    assert parse(["--config", str(f), "--gain", "0.6"]).gain == 0.6
+    monkeypatch.setenv("SENSORIMOTOR_SCENE", "planar")
+    assert parse([]).scene == "planar"
+    monkeypatch.setenv("SENSORIMOTOR_SCENE", "moon")
+    with pytest.raises(ValueError, match="scene: expected one of"):
+        parse([])
+
+
+def test_no_saturation_is_one_encoding_in_every_format(tmp_path, monkeypatch):
+    from services.controller.main import parse
+
+    for var in [v for v in __import__("os").environ if v.startswith("SENSORIMOTOR_")]:
+        monkeypatch.delenv(var)
+    f = tmp_path / "c.toml"
+    f.write_text('limit = "none"\n')  # TOML has no null
+    assert parse(["--config", str(f)]).limit is None
+    assert parse(["--limit", "none"]).limit is None
+    assert parse(["--limit", "2"]).limit == 2.0
+    monkeypatch.setenv("SENSORIMOTOR_LIMIT", "null")
+    assert parse([]).limit is None
+
+
+def test_a_variable_that_names_no_setting_is_named_with_what_it_meant():
+    from services.controller.main import Settings as Controller
+    from services.estimator.main import Settings as Estimator
+
+    env = {
+        "SENSORIMOTOR_CONTROLLER_GAIN": "0.5",  # the README's old, wrong form
+        "SENSORIMOTOR_GAIN": "0.5",
+        "SENSORIMOTOR_BUS_ROBOT": "arm",
+        "SENSORIMOTOR_CONFIG": "x.toml",
+        "SENSORIMOTOR_METOD": "kalman",
+    }
+    assert config.unknown_environment([Controller, Estimator], env) == [
+        "SENSORIMOTOR_CONTROLLER_GAIN: names no setting of these services; "
+        "did you mean SENSORIMOTOR_GAIN?",
+        "SENSORIMOTOR_METOD: names no setting of these services; did you mean SENSORIMOTOR_METHOD?",
+    ]
+
+
+def test_the_library_and_the_services_share_one_table_of_defaults():
+    import inspect
+
+    from sensorimotor import defaults
+    from sensorimotor.logic.fusion import Fusion
+    from sensorimotor.logic.servo import Servo
+    from services.controller.main import Settings as Controller
+    from services.estimator.main import Settings as Estimator
+
+    servo = inspect.signature(Servo).parameters
+    for key, value in defaults.CONTROLLER.items():
+        assert getattr(Controller(), key) == value, key
+        if key in servo:
+            assert servo[key].default == value, key
+    fusion = inspect.signature(Fusion).parameters
+    for key, value in defaults.ESTIMATOR.items():
+        if key in fusion:
+            assert fusion[key].default == value, key
+        if hasattr(Estimator(), key):
+            assert getattr(Estimator(), key) == value, key
