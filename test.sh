@@ -31,7 +31,9 @@ fi
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 
 echo "test.sh: installing the package and its test dependencies into .venv" >&2
-.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+# The locked versions (deploy/requirements.lock), as the images have them.
+.venv/bin/python -m pip install -q --disable-pip-version-check \
+  -c deploy/requirements.lock -e '.[test]'
 
 # The system tests run the stack under docker compose: build its images offline first
 # (cached after the first run).  Without a Docker engine they are skipped, and say so.

@@ -18,17 +18,16 @@ RUN if ! ldconfig -p | grep -q libEGL_mesa || ! ldconfig -p | grep -q 'libGL.so.
     fi
 
 WORKDIR /app
-# Dependencies in their own layer, before the code: from the wheelhouse when there is
-# one (no network), else from the index.
-COPY pyproject.toml /app/
+# Dependencies in their own layer, before the code: the exact versions of the lock
+# (deploy/lock.sh), from the wheelhouse when there is one (no network), else the index.
+COPY deploy/requirements.lock /tmp/requirements.lock
 COPY deploy/wheelhouse/ /wheels/
-RUN python -c 'import tomllib; print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))' > /tmp/requirements.txt \
- && if ls /wheels/*.whl >/dev/null 2>&1; then \
-      pip install --no-cache-dir --no-index --find-links /wheels -r /tmp/requirements.txt; \
+RUN if ls /wheels/*.whl >/dev/null 2>&1; then \
+      pip install --no-cache-dir --no-index --find-links /wheels -r /tmp/requirements.lock; \
     else \
-      pip install --no-cache-dir -r /tmp/requirements.txt; \
+      pip install --no-cache-dir -r /tmp/requirements.lock; \
     fi \
- && rm -rf /wheels/* /tmp/requirements.txt
+ && rm -rf /wheels/* /tmp/requirements.lock
 
 COPY shared /app/shared
 COPY services /app/services

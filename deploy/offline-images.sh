@@ -8,8 +8,9 @@
 #    debootstrap) of Debian bookworm with Python 3.11, venv and Mesa's EGL for headless
 #    rendering, then `docker import`.  The apt mirror is the one this machine's own apt
 #    sources name (/etc/apt/sources.list{,.d}); no host is written here.
-# 2. A wheelhouse, deploy/wheelhouse, from `pip wheel` on the host (its pip configuration,
-#    index and mirrors apply), so that the image build needs no network.
+# 2. A wheelhouse, deploy/wheelhouse, from `pip wheel` on the host of exactly the versions
+#    pinned in deploy/requirements.lock (its pip configuration, index and mirrors apply),
+#    so that the image build needs no network and is reproducible.
 # 3. The sensorimotor image, deploy/Dockerfile with BASE_IMAGE set to that base.
 #
 # A user with a registry needs none of this: `docker compose build` starts from
@@ -88,12 +89,12 @@ fi
 
 # ------------------------------------------------------------- 2. wheelhouse
 mkdir -p "$WHEELS"
-REQS=$("$PYTHON" -c 'import tomllib; print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))')
+LOCK=deploy/requirements.lock
+REQS=$(sha256sum "$LOCK" | cut -d' ' -f1)
 STAMP="$WHEELS/.requirements"
 if [ $REBUILD = 1 ] || [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$REQS" ]; then
-  say "wheelhouse $WHEELS (pip wheel, with this machine's pip configuration)"
-  # shellcheck disable=SC2086
-  "$PYTHON" -m pip wheel --quiet --wheel-dir "$WHEELS" $REQS
+  say "wheelhouse $WHEELS from $LOCK (pip wheel, with this machine's pip configuration)"
+  "$PYTHON" -m pip wheel --quiet --no-deps --wheel-dir "$WHEELS" -r "$LOCK"
   echo "$REQS" > "$STAMP"
 else
   say "wheelhouse up to date ($(ls "$WHEELS"/*.whl | wc -l) wheels)"

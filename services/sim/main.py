@@ -30,8 +30,8 @@ from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, decode, parse_request
 from sensorimotor.scenes import SCENES, make_scene
-from sensorimotor.transport.bus import RateLimitedLog, StopSignal, open_session, run_and_exit
-from sensorimotor.transport.service import Watchdog, answer
+from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
+from sensorimotor.transport.service import Endpoints, answer, serve
 
 log = logging.getLogger("sim")
 MODES = ("lockstep", "realtime")
@@ -74,7 +74,7 @@ class Sim:
         self.settings = settings
         self.scene = make_scene(settings.scene, settings.params, settings.control_period)
         self.keys = Keys(settings.bus.robot)
-        self.session = session
+        self.ep = Endpoints(session)
         self.source = "sim"
         self.seq = 0
         self.commands = 0
@@ -108,23 +108,32 @@ class Sim:
 
     # ----------------------------------------------------------- wiring
     def declare(self):
-        s, k = self.session, self.keys
+        k, ep = self.keys, self.ep
         # (express=True, unbatched, doubled the per-period cost and the lockstep latency)
-        self._pub_state = s.declare_publisher(k.robot_state)
-        self._pub_world = s.declare_publisher(k.world_state)
-        # Callbacks only queue: the loop does the work.
-        self._subs = [
-            s.declare_subscriber(k.robot_command, lambda sample: self._commands.put(sample))
-        ]
-        self._qables = [
-            s.declare_queryable(k.sim_jacobian, lambda q: self._queries.put(("jacobian", q))),
-            s.declare_queryable(k.sim_control, lambda q: self._queries.put(("control", q))),
-        ]
-        self._token = s.liveliness().declare_token(k.alive("sim"))
+        self._pub_state = ep.publisher(k.robot_state)
+        self._pub_world = ep.publisher(k.world_state)
+        # Callbacks only queue (onto the sim's own two queues): the loop does the work.
+        ep.subscribe(k.robot_command, "command", into=self._commands)
+        ep.queryable(k.sim_jacobian, "jacobian", into=self._queries)
+        ep.queryable(k.sim_control, "control", into=self._queries)
+        ep.token(k.alive("sim"))
 
     def undeclare(self):
-        for e in [*self._subs, *self._qables, self._pub_state, self._pub_world, self._token]:
-            e.undeclare()
+        self.ep.undeclare()
+
+    def close(self):
+        self.undeclare()
+
+    def describe(self) -> str:
+        sc = self.scene
+        return (
+            f"scene {sc.name} ({self.settings.mode}), n={sc.n}, features "
+            f"{list(sc.feature_names)}, control period {sc.control_period:.3f} s, on "
+            f"{self.settings.bus.connect}"
+        )
+
+    def summary(self) -> str:
+        return f"{self.commands} commands ({self.rejected} rejected)"
 
     # ------------------------------------------------------------ state
     def publish(self, new: bool = True) -> None:
@@ -154,8 +163,9 @@ class Sim:
         self._last_publish = time.monotonic()
 
     # ---------------------------------------------------------- commands
-    def apply(self, sample) -> bool:
-        """Validate and apply one command; False (counted, logged) if rejected."""
+    def apply(self, item) -> bool:
+        """Validate and apply one queued command; False (counted, logged) if rejected."""
+        _, sample = item
         try:
             msg = decode("command", sample.payload.to_bytes())
             u = msg["u"]
@@ -247,15 +257,15 @@ class Sim:
     def _lockstep(self, stop) -> None:
         while not stop.is_set():
             try:
-                sample = self._commands.get(timeout=0.01)
+                item = self._commands.get(timeout=0.01)
             except queue.Empty:
-                sample = None
+                item = None
             self.serve_queries()
-            if sample is None:
+            if item is None:
                 if time.monotonic() - self._last_publish > self.settings.republish:
                     self.publish(new=False)
                 continue
-            if self.apply(sample):
+            if self.apply(item):
                 self.scene.step()
             # A rejected command still answers with a state (the robot held still), so
             # the controller never waits on a step that will not come.
@@ -289,29 +299,6 @@ class Sim:
                 deadline = time.monotonic()  # fell behind: do not try to catch up in a burst
 
 
-def main(settings: SimSettings) -> int:
-    with open_session(settings.bus) as session, StopSignal() as stop:
-        sim = Sim(settings, session)
-        sim.declare()
-        log.info(
-            "scene %s (%s), n=%d, features %s, control period %.3f s, on %s",
-            sim.scene.name,
-            settings.mode,
-            sim.scene.n,
-            list(sim.scene.feature_names),
-            sim.scene.control_period,
-            settings.bus.connect,
-        )
-        watched = Watchdog(stop, settings.bus.watchdog, "sim")
-        try:
-            sim.run(watched)
-        finally:
-            watched.disarm()
-            sim.undeclare()
-    log.info("stopped after %d commands (%d rejected)", sim.commands, sim.rejected)
-    return 0
-
-
 def parse(argv=None) -> SimSettings:
     ap = config.service_arguments("sensorimotor simulated robot", SCENES)
     ap.add_argument("--mode", choices=MODES)
@@ -334,7 +321,7 @@ def parse(argv=None) -> SimSettings:
             raise ValueError(f"expected a number, got {value!r}") from None
 
     params = config.name_values("--param", a.param, number)
-    return config.load(
+    settings = config.load(
         SimSettings,
         a.config,
         {
@@ -346,18 +333,14 @@ def parse(argv=None) -> SimSettings:
             "params": params or None,
         },
     )
+    # The scene and its parameters, checked before the service touches the network.
+    make_scene(settings.scene, settings.params, settings.control_period)
+    return settings
 
 
-def cli(argv=None) -> int | str:
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    try:
-        settings = parse(argv)
-        # Validate the scene and its parameters before touching the network.
-        make_scene(settings.scene, settings.params, settings.control_period)
-    except ValueError as exc:
-        return f"sim: {exc}"
-    return main(settings)
+def main(argv=None) -> int:
+    return serve("sim", parse, Sim, argv)
 
 
 if __name__ == "__main__":
-    run_and_exit(cli)
+    run_and_exit(main)

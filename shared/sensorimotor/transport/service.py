@@ -45,15 +45,18 @@ class Endpoints:
         except queue.Full:
             self.overruns += 1  # the loop is behind: drop the newest, count it
 
-    def subscribe(self, key: str, tag: str) -> None:
-        self._declared.append(
-            self.session.declare_subscriber(key, lambda sample: self._put(tag, sample))
-        )
+    def _sink(self, tag: str, into) -> Callable[[Any], None]:
+        """The callback: (tag, item) onto the shared queue, or onto ``into``, a queue of
+        the service's own (the sim waits on its commands alone)."""
+        if into is None:
+            return lambda item: self._put(tag, item)
+        return lambda item: into.put((tag, item))
 
-    def queryable(self, key: str, tag: str) -> None:
-        self._declared.append(
-            self.session.declare_queryable(key, lambda query: self._put(tag, query))
-        )
+    def subscribe(self, key: str, tag: str, into=None) -> None:
+        self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into)))
+
+    def queryable(self, key: str, tag: str, into=None) -> None:
+        self._declared.append(self.session.declare_queryable(key, self._sink(tag, into)))
 
     def liveliness(self, key: str, tag: str, history: bool = True) -> None:
         """Liveliness changes under ``key`` (a wildcard): samples whose kind is PUT (alive)
