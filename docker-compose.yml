@@ -1,7 +1,12 @@
 # sensorimotor: the whole stack, one container per service, over one Zenoh router.
 #
-#   docker compose up                      # the beam scene (SCENE=ultrasound for the other)
+#   docker compose up                      # the beam scene
+#   SCENE=ultrasound docker compose --profile ultrasound up
 #   docker compose stop camera && docker compose --profile alt up -d tracker   # swap
+#
+# It reads SCENE (beam), METHOD (kalman), MODE (realtime), ROBOT (robot), ROUTER_PORT
+# (7447), SENSORIMOTOR_IMAGE and BASE_IMAGE from the environment or an .env file; every
+# SENSORIMOTOR_* setting (docs/operations.md) can be added under `environment`.
 #
 # No registry here?  deploy/offline-images.sh builds the base image and the wheelhouse
 # from Debian's packages and PyPI first (then BASE_IMAGE=sensorimotor-base:bookworm).

@@ -140,7 +140,7 @@ def main() -> int:
             cells += [mean(sel, "steady_error")[0], mean(sel, "jacobian_error")[0]]
             rows.append(cells)
     ideal = {g: float(np.log(0.05) / np.log(1 - g)) for g in (0.3, 0.6)}
-    table(
+    t_beam = table(
         f"beam, camera: mean steps to within 5% of the error (ideal exact-Jacobian steps: "
         f"{ideal[0.3]:.1f} at λ=0.3, {ideal[0.6]:.1f} at λ=0.6), {len(seeds)} seeds",
         ["method", "λ", "initial", "relocated", "swapped", "steady ‖e‖", "‖Â−A‖/‖A‖"],
@@ -160,7 +160,7 @@ def main() -> int:
                     mean(sel, "jacobian_error")[0],
                 ]
             )
-    table(
+    t_us = table(
         "ultrasound, camera + force + ultrasound: steps to within 5%",
         ["method", "λ", "steps", "final ‖e‖/‖e0‖", "‖Â−A‖/‖A‖"],
         rows,
@@ -190,7 +190,7 @@ def main() -> int:
                     mean(sel, "final_ratio")[0],
                 ]
             )
-    table(
+    t_every = table(
         "every method from the crude A0, λ=0.3: steps to within 5% (oracle: true Jacobian)",
         ["scene", "method", "steps", "× oracle", "final ‖e‖/‖e0‖"],
         rows,
@@ -210,6 +210,7 @@ def main() -> int:
             "methods": every,
             "steps_over_oracle": ratios,
             "kalman_within_1_4x_oracle": met,
+            "tables": [t_beam, t_us, t_every],
         },
     )
     return 0

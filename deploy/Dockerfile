@@ -31,6 +31,9 @@ RUN if ls /wheels/*.whl >/dev/null 2>&1; then \
 
 COPY shared /app/shared
 COPY services /app/services
+# pip compiled the dependencies' bytecode; ours now, since PYTHONDONTWRITEBYTECODE keeps
+# every service start from caching it.
+RUN python -m compileall -q /app/shared /app/services
 
 # No service by default: docker-compose.yml gives each its command.
 CMD ["python", "-m", "sensorimotor.cli", "--help"]

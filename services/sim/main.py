@@ -25,7 +25,7 @@ import math
 import queue
 import time
 
-from sensorimotor import config, scenes
+from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, decode, parse_request
@@ -34,6 +34,7 @@ from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, serve
 
 log = logging.getLogger("sim")
+_D = defaults.SIM
 MODES = ("lockstep", "realtime")
 
 
@@ -43,12 +44,12 @@ class SimSettings:
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
     scene: str = scenes.DEFAULT
-    mode: str = "lockstep"
-    control_period: float = 0.05
-    command_timeout: float = 0.5
-    republish: float = 0.5
+    mode: str = _D["mode"]
+    control_period: float = _D["control_period"]
+    command_timeout: float = _D["command_timeout"]
+    republish: float = _D["republish"]
     #: realtime pacing: sim seconds per wall second (0: as fast as the machine goes)
-    speed: float = 1.0
+    speed: float = _D["speed"]
     params: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):

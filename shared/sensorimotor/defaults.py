@@ -21,6 +21,15 @@ Conventions, one each:
 
 from __future__ import annotations
 
+#: The sim: :class:`~sensorimotor.scenes.Scene` and the sim service.
+SIM = {
+    "mode": "lockstep",  # or realtime
+    "control_period": 0.05,  # s of physics per command (a whole number of time steps)
+    "command_timeout": 0.5,  # s without a command before a realtime sim holds
+    "republish": 0.5,  # s between re-publications of an idle lockstep sim's state
+    "speed": 1.0,  # realtime pacing: sim seconds per wall second (0: unpaced)
+}
+
 #: The controller: :class:`~sensorimotor.logic.servo.Servo` and the controller service.
 CONTROLLER = {
     "gain": 0.3,  # λ

@@ -145,6 +145,15 @@ def test_the_library_and_the_services_share_one_table_of_defaults():
         assert getattr(Controller(), key) == value, key
         if key in servo:
             assert servo[key].default == value, key
+    from sensorimotor.scenes import Scene
+    from services.sim.main import Settings as Sim
+
+    for key, value in defaults.SIM.items():
+        assert getattr(Sim(), key) == value, key
+    assert (
+        inspect.signature(Scene).parameters["control_period"].default
+        == (defaults.SIM["control_period"])
+    )
     fusion = inspect.signature(Fusion).parameters
     for key, value in defaults.ESTIMATOR.items():
         if key in fusion:

@@ -636,3 +636,26 @@ def test_diverging_gradient_descent_is_rejected_not_stored():
         est.observe([1.0], [1.0 + est.jacobian[0, 0]])
     assert np.isfinite(est.jacobian).all()
     assert est.counters["rejected"] > 0
+
+
+def test_a_gating_filter_needs_no_import_at_its_first_update():
+    """scipy.stats (a second to import without a bytecode cache) is imported when the
+    filter is built, not by its first update inside a service's loop."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np\n"
+        "from sensorimotor.estimation import KalmanBroyden\n"
+        "kf = KalmanBroyden(2, 3, measurement_noise=1e-2)\n"
+        "built = 'scipy.stats' in sys.modules\n"
+        "kf.observe(np.zeros(3), [0.0, 0.0])\n"
+        "before = set(sys.modules)\n"
+        "kf.observe(np.array([0.1, 0.0, 0.0]), [0.1, 0.2])\n"
+        "print(built, sorted(set(sys.modules) - before))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "True []"

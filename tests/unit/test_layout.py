@@ -93,3 +93,27 @@ def test_the_pure_layers_never_import_zenoh():
 def test_every_sensor_a_scene_names_has_a_service(name):
     for kind in scene_class(name).sensors:
         assert (ROOT / "services" / kind / "main.py").is_file(), kind
+
+
+def test_the_wheel_carries_the_services_and_every_scenes_model(tmp_path):
+    """`sensorimotor up` from an installed package needs services/ and the MJCF files."""
+    import subprocess
+    import sys
+    import zipfile
+
+    out = subprocess.run(
+        [
+            *(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation"),
+            *("-q", "-w", str(tmp_path), str(ROOT)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    (wheel,) = tmp_path.glob("sensorimotor-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for svc in ("router", "sim", "sensor", "camera", "tracker", "estimator", "controller"):
+        assert f"services/{svc}/main.py" in names, svc
+    for cls in SCENES.values():
+        assert f"sensorimotor/scenes/{cls.xml}" in names, cls.xml

@@ -99,3 +99,12 @@ def test_the_servo_follows_the_jacobians_rows_to_another_feature_set():
     np.testing.assert_allclose(s.target, [1.0, 2.0, 3.0, 4.0])
     with pytest.raises(ValueError, match="target: expected 4 finite numbers"):
         s.set_target([1.0, 2.0, 3.0])
+
+
+def test_an_option_no_one_takes_is_named_with_the_options_there_are():
+    with pytest.raises(
+        ValueError,
+        match=r"tracker.pionts: not an option of the tracker in the planar scene "
+        r"\(its options: marker_noise, pos, quat, points\)",
+    ):
+        make_sensor("tracker", "planar", SensorSpec(), pionts=2)

@@ -203,6 +203,15 @@ class KalmanBroyden(Estimator):
         self._init_filter()
         self._streak: dict[bytes, int] = {}
         self.last_update: Update | None = None
+        # The χ² quantiles the gate and the inflation test need, now rather than at the
+        # first update: the first one imports scipy.stats, 1–2.5 s on these machines, and
+        # inside the estimator's loop that stalled the Jacobian stream just as the robot
+        # first moved (the controller then held for a whole lockstep run).
+        for k in range(1, min(self.m, 8) + 1):
+            if self.inflate_after:
+                chi2_quantile(self.inflate_probability, k)
+            if self.gate_probability < 1.0:
+                chi2_quantile(self.gate_probability, k)
 
     # ------------------------------------------------------------------ public
     @property

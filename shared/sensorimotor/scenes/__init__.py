@@ -12,6 +12,7 @@ A new scene is one module beside its MJCF, and one line here.
 
 from __future__ import annotations
 
+from sensorimotor import defaults
 from sensorimotor.scenes.base import (
     CommandReport,
     EstimatorPriors,
@@ -40,7 +41,9 @@ def scene_class(name: str) -> type[Scene]:
 
 
 def make_scene(
-    name: str, params: dict[str, float] | None = None, control_period: float = 0.05
+    name: str,
+    params: dict[str, float] | None = None,
+    control_period: float = defaults.SIM["control_period"],
 ) -> Scene:
     """A scene by name; ValueError naming the scene or an unknown parameter."""
     return scene_class(name)(params, control_period)

@@ -29,6 +29,7 @@ Each scene also states, as class attributes that need no physics to read:
 from __future__ import annotations
 
 import hashlib
+import inspect
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,6 +40,7 @@ import mujoco
 import numpy as np
 
 from sensorimotor import _validate as check
+from sensorimotor import defaults
 from sensorimotor.maths import sat
 
 
@@ -195,20 +197,25 @@ class Scene:
         )
 
     @classmethod
-    def sensor_setup(cls, kind: str, **options) -> SensorSetup:
-        """The setup of sensor ``kind`` in this scene; ValueError naming the scene when it
-        has no such sensor, or the option it does not take."""
+    def sensor_setup(cls, kind: str, own: tuple[str, ...] = (), **options) -> SensorSetup:
+        """The setup of sensor ``kind`` in this scene, with the scene's ``options`` for it;
+        ValueError naming the scene when it has no such sensor, or an option that neither
+        the scene's setup nor the kind (its ``own`` options, for the message) takes."""
         if kind not in cls.sensors:
             raise ValueError(
                 f"scene: the {cls.name} scene has no {kind} sensor "
                 f"(it has {', '.join(sorted(cls.sensors))})"
             )
-        try:
-            return cls.sensors[kind](**options)
-        except TypeError as exc:
+        make = cls.sensors[kind]
+        takes = list(inspect.signature(make).parameters)
+        unknown = sorted(set(options) - set(takes))
+        if unknown:
+            every = ", ".join([*own, *takes]) or "none"
             raise ValueError(
-                f"{kind}: {exc} (an option the {cls.name} scene's {kind} lacks)"
-            ) from exc
+                f"{kind}.{unknown[0]}: not an option of the {kind} in the {cls.name} scene "
+                f"(its options: {every})"
+            )
+        return make(**options)
 
     @classmethod
     def regressor(cls, fs: FeatureSet):
@@ -221,7 +228,11 @@ class Scene:
         """The folder of the module that defines the scene: its MJCF lives there."""
         return Path(sys.modules[cls.__module__].__file__).resolve().parent
 
-    def __init__(self, params: dict[str, float] | None = None, control_period: float = 0.05):
+    def __init__(
+        self,
+        params: dict[str, float] | None = None,
+        control_period: float = defaults.SIM["control_period"],
+    ):
         self.path = self.scene_dir() / self.xml
         self.model = mujoco.MjModel.from_xml_path(str(self.path))
         self.model_hash = hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]

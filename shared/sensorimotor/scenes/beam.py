@@ -15,6 +15,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
+from sensorimotor import defaults
 from sensorimotor.perception import depth as depthcam
 from sensorimotor.perception.shape import curvature_and_angle, fit_backbone
 from sensorimotor.scenes.base import EstimatorPriors, FeatureSet, Scene, SensorSetup
@@ -152,7 +153,7 @@ class BeamScene(Scene):
     #: Largest grip-to-clamp distance: the beam is inextensible.
     reach_margin = 0.002
 
-    def __init__(self, params=None, control_period=0.05):
+    def __init__(self, params=None, control_period=defaults.SIM["control_period"]):
         self._segments = None
         super().__init__(params, control_period)
 

@@ -158,9 +158,13 @@ class Sensor:
     """
 
     kind: ClassVar[str]
+    #: The kind's own options (beside the scene's), named in an unknown option's error.
+    own_options: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, scene: str, spec: SensorSpec, **options):
-        setup: SensorSetup = scene_class(scene).sensor_setup(self.kind, **options)
+        setup: SensorSetup = scene_class(scene).sensor_setup(
+            self.kind, own=self.own_options, **options
+        )
         self.setup = setup
         self.modality = setup.modality
         self.feature_names, self.units = tuple(setup.features), tuple(setup.units)

@@ -34,6 +34,7 @@ class Camera(_Extrinsics, Sensor):
     """
 
     kind = "camera"
+    own_options = ("width", "height", "pos", "quat")
     #: geom group of the segmented object (see the MJCF files)
     group = 1
 
@@ -103,6 +104,7 @@ class Tracker(_Extrinsics, Sensor):
     """
 
     kind = "tracker"
+    own_options = ("marker_noise", "pos", "quat")
 
     def __init__(
         self,
@@ -131,6 +133,7 @@ class Force(Sensor):
     """A wrist force/torque sensor, with a constant ``bias`` (N) on its reading."""
 
     kind = "force"
+    own_options = ("bias",)
 
     def __init__(self, scene: str, spec: SensorSpec, bias: float = 0.0, **options):
         if not np.isfinite(bias):
