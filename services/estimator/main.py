@@ -19,7 +19,7 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import zenoh
 
@@ -28,7 +28,14 @@ from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
-from sensorimotor.messages import Features, MessageError, decode, encode, parse_request
+from sensorimotor.messages import (
+    Features,
+    MessageError,
+    check_request,
+    decode,
+    encode,
+    parse_request,
+)
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -218,10 +225,18 @@ class EstimatorService:
             "overruns": self.ep.overruns,
         }
 
+    #: The ops of ``estimator/control`` and the fields each takes.
+    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "reset": ("A0",),
+        "switch": ("method", "params"),
+        "save": ("path",),
+        "load": ("path",),
+    }
+
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
-        op = request.get("op")
+        op = check_request(request, self.OPS)
         if op == "reset":
-            out = self.fusion.reset()
+            out = self.fusion.reset(request.get("A0"))
         elif op == "switch":
             method = request.get("method")
             if method not in METHODS:
@@ -243,9 +258,7 @@ class EstimatorService:
                     raise ValueError(f"path: cannot read {path}: {exc}") from exc
                 self.snapshots["loaded"] += 1
             out = {"ok": True, "op": op, "path": path, "updates": self.fusion.updates}
-        else:
-            raise ValueError(f"op: expected reset, switch, save or load, got {op!r}")
-        log.info("control: %s", out)
+        log.info("control: %s", {k: v for k, v in out.items() if k != "A0"})
         self.publish()
         return out
 

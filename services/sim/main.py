@@ -24,11 +24,12 @@ import logging
 import math
 import queue
 import time
+from typing import ClassVar
 
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
-from sensorimotor.messages import Encoder, MessageError, decode, parse_request
+from sensorimotor.messages import Encoder, MessageError, check_request, decode, parse_request
 from sensorimotor.scenes import SCENES, make_scene
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, serve
@@ -209,9 +210,17 @@ class Sim:
             "seq": self.seq,
         }
 
+    #: The ops of ``sim/control`` and the fields each takes.
+    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "reset": (),
+        "set": ("params",),
+        "perturb": ("body", "force", "torque", "duration"),
+        "status": (),
+    }
+
     def _control(self, query) -> dict:
         req = parse_request(query.payload.to_bytes() if query.payload is not None else b"")
-        op = req.get("op")
+        op = check_request(req, self.OPS)
         if op == "reset":
             self.scene.reset()
             self.publish()
@@ -244,7 +253,7 @@ class Sim:
                 "watchdog_trips": self.watchdog_trips,
                 "params": dict(self.scene.params),
             }
-        raise MessageError(f"op: expected reset, set, perturb or status, got {op!r}")
+        raise MessageError(f"op: {op!r} has no handler")  # an op in OPS left unwritten
 
     # -------------------------------------------------------------- loops
     def run(self, stop) -> None:

@@ -446,6 +446,23 @@ def parse_request(payload: bytes | None) -> dict[str, Any]:
     return body
 
 
+def check_request(request: dict[str, Any], ops: dict[str, tuple[str, ...]]) -> str:
+    """The ``op`` of a control request, once it and every field are known: ``ops`` maps
+    each op to the fields it takes.  MessageError naming the unknown op or the first
+    unknown field, so that a request is never half understood (``{"op": "reset",
+    "A0s": ...}`` must not reset from the default)."""
+    op = request.get("op")
+    if not isinstance(op, str) or op not in ops:
+        names = list(ops)
+        either = " or ".join([", ".join(names[:-1]), names[-1]] if len(names) > 1 else names)
+        raise MessageError(f"op: expected {either}, got {op!r}")
+    unknown = sorted(set(request) - {"op"} - set(ops[op]), key=str)
+    if unknown:
+        takes = ", ".join(ops[op]) or "no other field"
+        raise MessageError(f"{unknown[0]}: not a field of {op!r} (it takes {takes})")
+    return op
+
+
 def reply_payload(body: dict[str, Any], fmt: str | None) -> bytes:
     """Encode a reply as JSON (``fmt == "json"``) or msgpack (default)."""
     body = _plain(body)

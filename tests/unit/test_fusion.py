@@ -411,3 +411,17 @@ def test_no_probe_when_converged_or_disabled():
         assert s.counts["probes"] == 0
     with pytest.raises(ValueError, match="probe_fraction: expected a number > 0"):
         servo(probe_fraction=0)
+
+
+def test_a_reset_starts_from_the_a0_it_is_given_and_says_which():
+    f = Fusion("beam", "broyden")
+    out = f.reset("zeros")
+    assert out["A0"] == [[0.0] * 4] * 2
+    np.testing.assert_array_equal(f.jacobian(), np.zeros((2, 4)))
+    A = np.arange(8.0).reshape(2, 4)
+    np.testing.assert_array_equal(f.reset(A.tolist())["A0"], A)
+    np.testing.assert_array_equal(f.reset()["A0"], A)  # the last A0 is kept
+    for bad in ("ones", [[1.0, 2.0]], [[np.nan] * 4] * 2):
+        with pytest.raises(ValueError, match="A0: expected"):
+            f.reset(bad)
+    np.testing.assert_array_equal(f.jacobian(), A)  # a refused reset changes nothing

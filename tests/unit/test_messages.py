@@ -139,3 +139,27 @@ def test_encoder_checks_its_fields():
         fixed(
             t=0.0, seq=0, scene="beam", params={}, qpos=np.zeros(1), qvel=np.zeros(1), sensordata={}
         )
+
+
+@pytest.mark.parametrize(
+    ("request_", "match"),
+    [
+        ({}, "op: expected reset or set, got None"),
+        ({"op": "teleport"}, "op: expected reset or set, got 'teleport'"),
+        ({"op": ["reset"]}, r"op: expected reset or set, got \['reset'\]"),
+        ({"op": "reset", "A0s": "zeros"}, "A0s: not a field of 'reset' .it takes A0."),
+        ({"op": "set", "params": {}, "x": 1}, "x: not a field of 'set' .it takes params."),
+    ],
+)
+def test_a_control_request_is_understood_whole_or_refused_naming_what_is_not(request_, match):
+    from sensorimotor.messages import check_request
+
+    with pytest.raises(MessageError, match=match):
+        check_request(request_, {"reset": ("A0",), "set": ("params",)})
+
+
+def test_a_known_request_gives_its_op():
+    from sensorimotor.messages import check_request
+
+    assert check_request({"op": "reset", "A0": "zeros"}, {"reset": ("A0",)}) == "reset"
+    assert check_request({"op": "status"}, {"status": ()}) == "status"

@@ -249,3 +249,23 @@ def test_the_cameras_declared_sigma_covers_its_pipeline_error(beam_camera):
     jitter = np.diff(np.array(E), axis=0).std(axis=0) / np.sqrt(2)
     assert np.all(jitter <= beam_camera.declared_sigma), (jitter, beam_camera.declared_sigma)
     assert np.all(jitter >= 0.3 * beam_camera.declared_sigma)  # and not wildly pessimistic
+
+
+@pytest.mark.parametrize(
+    ("request_", "match"),
+    [
+        ({"op": "set", "rat": 10}, "rat: not a field of 'set'"),
+        ({"op": "relocate", "rotat": [0, 0, 0.1]}, "rotat: not a field of 'relocate'"),
+        ({"op": "recalibrate"}, "op: expected set or relocate"),
+        ({"op": "relocate", "shift": [0, 0, 0.1], "announce": "yes"}, "announce: expected"),
+    ],
+)
+def test_a_bad_control_request_names_the_field_and_changes_nothing(request_, match):
+    tr = make_sensor("tracker", "beam", SensorSpec())
+    before = tr.pose, tr.spec, tr.calibration_id
+    with pytest.raises(ValueError, match=match):
+        tr.control(request_)
+    after = tr.pose, tr.spec, tr.calibration_id
+    np.testing.assert_array_equal(before[0][0], after[0][0])
+    np.testing.assert_array_equal(before[0][1], after[0][1])
+    assert before[1:] == after[1:]

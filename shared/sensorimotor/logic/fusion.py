@@ -431,15 +431,37 @@ class Fusion:
         self._event("switched", None, f"{old} → {method}")
         return {"ok": True, "op": "switch", "from": old, "method": method}
 
-    def reset(self) -> dict[str, Any]:
-        self.estimator = self._build(self.method, self.A0, self.params)
+    def reset(self, A0=None) -> dict[str, Any]:
+        """Start the method afresh, from ``A0``: None (the last one: the scene's crude
+        guess unless set), ``"zeros"`` (from scratch), or an m × n matrix in feature units;
+        it becomes the A0 of later resets.  ValueError naming A0, and nothing changes,
+        when it is neither."""
+        A = self.A0
+        if A0 is not None:
+            if isinstance(A0, str):
+                if A0 != "zeros":
+                    raise ValueError(
+                        f'A0: expected "zeros" or an {self.m}×{self.n} matrix, got {A0!r}'
+                    )
+                A = np.zeros((self.m, self.n))
+            else:
+                try:
+                    A = np.array(A0, dtype=float)
+                except (TypeError, ValueError):
+                    A = None
+                if A is None or A.shape != (self.m, self.n) or not np.isfinite(A).all():
+                    raise ValueError(
+                        f"A0: expected {self.m}×{self.n} finite numbers "
+                        f"({', '.join(self.features)} × {', '.join(self.task)})"
+                    )
+        self.estimator, self.A0 = self._build(self.method, A, self.params), A
         for s in self.sensors.values():
             s.x_last = None
         self.updates = 0
         self._y_latest[:] = np.nan
         self._x_whole = None
         self._event("reset", None, "requested")
-        return {"ok": True, "op": "reset", "method": self.method}
+        return {"ok": True, "op": "reset", "method": self.method, "A0": self.A0.tolist()}
 
     # ---------------------------------------------------------- snapshot/state
     def snapshot(self) -> dict[str, Any]:

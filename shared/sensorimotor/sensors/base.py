@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from sensorimotor.maths import quat2mat, rotmat
-from sensorimotor.messages import Features
+from sensorimotor.messages import Features, check_request
 from sensorimotor.perception.shape import NoMeasurement
 from sensorimotor.scenes import Scene, SensorSetup, make_scene, scene_class
 
@@ -301,8 +301,9 @@ class Sensor:
         return {}
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
-        """Run-time changes (``sensors/<id>/control``); ValueError naming a bad field."""
-        op = request.get("op")
+        """Run-time changes (``sensors/<id>/control``); ValueError naming a bad field, an
+        unknown op or field, before anything changes."""
+        op = check_request(request, self.ops)
         if op == "set":
             changes = {}
             for name in ("rate", "latency", "dropout"):
@@ -322,9 +323,10 @@ class Sensor:
                 self.sigma = sigma
             self.spec = spec
             return {"ok": True, "op": "set", "info": self.info()}
-        raise ValueError(f"op: expected one of {', '.join(self.ops)}, got {op!r}")
+        raise ValueError(f"op: {op!r} has no handler")  # an op in ``ops`` left unwritten
 
-    ops: ClassVar[tuple[str, ...]] = ("set",)
+    #: The ops of ``sensors/<id>/control`` and the fields each takes.
+    ops: ClassVar[dict[str, tuple[str, ...]]] = {"set": ("rate", "latency", "dropout", "noise")}
 
     def close(self) -> None:
         """Release what the sensor holds (a renderer)."""
@@ -395,10 +397,13 @@ class _Extrinsics:
         m = self.mirror.scene.model
         return m.cam_pos[self._cam].copy(), m.cam_quat[self._cam].copy()
 
-    ops = ("set", "relocate")
+    ops: ClassVar[dict[str, tuple[str, ...]]] = {
+        **Sensor.ops,
+        "relocate": ("pos", "quat", "shift", "rotate", "about", "announce"),
+    }
 
     def control(self, request):
-        if request.get("op") == "relocate":
+        if check_request(request, self.ops) == "relocate":
             return self.relocate(request)
         return super().control(request)
 
@@ -406,11 +411,11 @@ class _Extrinsics:
         """Move the sensor.  ``announce`` (default true) updates its calibration (and so
         its calibration id); false is a silent bump the estimator must notice itself."""
         m = self.mirror.scene.model
+        announce = request.get("announce", True)
+        if not isinstance(announce, bool):  # checked before anything moves
+            raise ValueError(f"announce: expected true or false, got {announce!r}")
         pos, quat = _pose(request, *self.pose)
         m.cam_pos[self._cam], m.cam_quat[self._cam] = pos, quat
-        announce = request.get("announce", True)
-        if not isinstance(announce, bool):
-            raise ValueError(f"announce: expected true or false, got {announce!r}")
         if announce:
             self.believed = (pos.copy(), quat.copy())
             self.calibration += 1
