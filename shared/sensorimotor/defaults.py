@@ -67,5 +67,5 @@ METHODS = {
     },
     "distributed": {"grid": 3, "rate": 0.5},
     "combined": {"grid": 3, "rate": 0.5, "instant_gain": 0.3},
-    "parametric": {"rate": 1.0, "window": 50},
+    "parametric": {"solver": "lstsq", "rate": 1.0, "window": 50},
 }

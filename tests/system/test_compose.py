@@ -203,8 +203,11 @@ def test_a_crashed_estimator_restarts_and_reloads_its_snapshot(stack):
 def test_docker_kill_then_start_reloads_the_snapshot(stack):
     """`docker kill` marks a container as stopped by hand, so Docker's restart policy
     leaves it down (documented engine behaviour); starting it again reloads the
-    snapshot and the loop converges."""
-    before = estimator(stack)["updates"]
+    snapshot and the loop converges.  (A SIGKILL loses what came after the last periodic
+    snapshot, by design: the count compared is the one of a snapshot saved just before.)"""
+    ok, saved = stack.bus.query("estimator/control?format=json", json.dumps({"op": "save"}))
+    assert ok, saved
+    before = saved["updates"]
     stack.container("estimator").kill()
     stack.up("estimator")
     e = estimator(stack)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.estimation import (
+    AffineRegressor,
     Broyden,
     Distributed,
     GradientDescent,
@@ -659,3 +660,54 @@ def test_a_gating_filter_needs_no_import_at_its_first_update():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "True []"
+
+
+def test_the_lstsq_solver_reaches_the_minimum_of_u_over_its_window():
+    """π̂ equals numpy's least-squares solution of U over the window, once every
+    direction is excited (a random affine map, noisy, its window full)."""
+    rng = np.random.default_rng(4)
+    n, m = 3, 2
+    reg = AffineRegressor(n, [range(n)] * m)
+    pi_true = rng.normal(size=reg.p)
+    est = Parametric(reg, np.zeros(reg.p), window=40, min_excitation=1e-6)
+    X = rng.uniform(-1, 1, size=(60, n))
+    Y = np.array([reg(x) @ pi_true for x in X]) + 0.01 * rng.normal(size=(60, m))
+    for x, y in zip(X, Y, strict=True):
+        est.observe(np.zeros(n), y, x=x)
+    Phi = np.concatenate([reg(x) for x in X[-40:]])
+    want = np.linalg.lstsq(Phi, Y[-40:].ravel(), rcond=None)[0]
+    np.testing.assert_allclose(est.parameters, want, rtol=1e-8, atol=1e-10)
+
+
+def test_a_plain_hooke_model_is_exact_after_fifty_noise_free_samples():
+    """φ = k (z_s − z) on z ∈ [0.09, 0.098] m: the condition number of [1, z] is near
+    6e4; the minimum recovers k and z_s to far better than 1% (descent was 42% off)."""
+    k, z_s = 3000.0, 0.1
+    reg = AffineRegressor(1, [[0]], features=["phi"])
+    est = Parametric(reg, np.array([0.0, -1000.0]), window=50, min_excitation=1e-4)
+    for z in np.linspace(0.09, 0.098, 50):
+        est.observe(np.zeros(1), [k * (z_s - z)], x=[z])
+    offset, slope = est.parameters
+    assert abs(-slope - k) / k < 1e-6 and abs(offset / -slope - z_s) < 1e-9
+
+
+def test_a_direction_the_window_does_not_excite_keeps_its_value():
+    """A coordinate that never moved: its slope stays at the prior, the offset absorbs
+    nothing of it, and the coordinates that did move are fitted."""
+    reg = AffineRegressor(2, [[0, 1]], features=["y"])
+    est = Parametric(reg, np.array([0.0, 1.0, 7.0]), window=30, min_excitation=1e-3)
+    for x0 in np.linspace(-0.1, 0.1, 30):
+        x = np.array([x0, 0.5])  # x1 never moves
+        est.observe(np.zeros(2), [2.0 + 3.0 * x0 + 7.0 * 0.5], x=x)
+    offset, a0, a1 = est.parameters
+    np.testing.assert_allclose([offset, a0, a1], [2.0, 3.0, 7.0], atol=1e-9)
+
+
+def test_offsets_unknown_at_construction_are_seeded_by_the_first_sample():
+    reg = AffineRegressor(2, [[0], [1]], features=["a", "b"])
+    est = Parametric(reg, np.array([0.0, 2.0, 0.0, -1.0]), seed=True)
+    est.observe(np.zeros(2), [5.0, 1.0], x=[1.0, 2.0])
+    np.testing.assert_allclose(est.predict([1.0, 2.0]), [5.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(est.parameters[[1, 3]], [2.0, -1.0])  # the slopes kept
+    with pytest.raises(ValueError, match="solver: expected one of lstsq, gradient"):
+        Parametric(reg, np.zeros(4), solver="newton")

@@ -70,11 +70,13 @@ def _parametric(A0, p, priors, ctx) -> Estimator:
     # The scene's structure: which coordinates each feature depends on (the ultrasound
     # model: Hooke's law for φ, ω from the rotation); else all of them.
     reg = ctx.get("regressor") or AffineRegressor(n, [range(n)] * m, features=ctx["features"])
-    # π per feature: [offset, A_i,S_i], the offset making L(x)π = y now.
+    # π per feature: [offset, A_i,S_i], the offset making L(x)π = y now; with no state
+    # known yet, the first observation sets the offsets (seed).
+    unknown = ctx.get("x") is None or ctx.get("y") is None
     x = np.zeros(n) if ctx.get("x") is None else np.asarray(ctx["x"], dtype=float)
     y = A0 @ x if ctx.get("y") is None else np.asarray(ctx["y"], dtype=float)
     pi0 = np.concatenate([[y[i] - A0[i, S] @ x[S], *A0[i, S]] for i, S in enumerate(reg.inputs)])
-    return Parametric(reg, pi0, **p)
+    return Parametric(reg, pi0, seed=unknown, **p)
 
 
 def _with(method: str, **scene_derived) -> dict[str, Any]:
@@ -117,7 +119,7 @@ METHODS: dict[str, Method] = {
         Method(
             "parametric",
             Parametric,
-            lambda pr: _with("parametric"),
+            lambda pr: _with("parametric", min_excitation=pr.min_step),
             _parametric,
         ),
         _units_method("combined", combined=True),

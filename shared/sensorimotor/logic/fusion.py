@@ -531,5 +531,15 @@ class Fusion:
             "switches": self.switches,
             "waiting": len(self.waiting),
         }
-        out.update(est.report(self.x))
+        extra = est.report(self.x)
+        if isinstance(extra.get("parameters"), dict):
+            # the model's parameters back in feature units (it learns in y / scale), and
+            # what they stand for physically
+            scale = dict(zip(self.features, self.fscale.tolist(), strict=True))
+            params = {
+                k: v * scale.get(k.split(".", 1)[0], 1.0) for k, v in extra["parameters"].items()
+            }
+            extra["parameters"] = params
+            extra["physical"] = self.scene.physical(params, self.x)
+        out.update(extra)
         return out

@@ -218,6 +218,13 @@ class Scene:
         return make(**options)
 
     @classmethod
+    def physical(cls, params: dict[str, float], x) -> dict[str, float]:
+        """The physical quantities, in SI units, that the parametric model's parameters
+        ``params`` (by name, in feature units) stand for at configuration ``x``; {} for a
+        scene whose structure names none."""
+        return {}
+
+    @classmethod
     def regressor(cls, fs: FeatureSet):
         """The structure of the parametric model y = L(x) π for feature set ``fs``: an
         ``AffineRegressor``, or None for affine in every coordinate."""

@@ -136,6 +136,38 @@ class UltrasoundScene(Scene):
         inputs = {"mu": range(6), "phi": [2], "omega": [3, 4, 5]}
         return AffineRegressor(6, [inputs[f] for f in fs.names], features=list(fs.names))
 
+    @classmethod
+    def physical(cls, params: dict[str, float], x) -> dict[str, float]:
+        """What the structure's parameters stand for (``params`` in feature units):
+
+        - ``stiffness`` (N/m): Hooke's φ = k (z_s − p_z) = π₀ + π₁ p_z gives k = −π₁, the
+          tissue's normal stiffness as the probe feels it (the truth is −∂φ/∂p_z);
+        - ``contact_height`` (m): z_s = π₀ / k, where the probe face meets the tissue at
+          rest (φ = 0);
+        - ``inclusion_offset`` (m): where the inclusion lies across the probe's image,
+          from its axis, (μ̂(x) − w/2)·(m per pixel), with μ̂ the model's image location;
+        - ``image_scale`` (px/m): −∂μ/∂p_x, the image's lateral scale as the probe moves
+          (1/(m per pixel) when the image plane holds the x axis);
+        - ``omega_offset`` (rad): the model's ω at the home orientation: the tissue
+          surface's tilt, as the camera sees it through its calibration, relative to
+          the probe's home orientation in its image plane.
+        """
+        out: dict[str, float] = {}
+        x = None if x is None else np.asarray(x, dtype=float)
+        k = -params.get("phi.x2", np.nan)
+        if np.isfinite(k):
+            out["stiffness"] = float(k)
+            if k > 0 and "phi.1" in params:
+                out["contact_height"] = float(params["phi.1"] / k)
+        if "mu.1" in params and x is not None:
+            mu = params["mu.1"] + sum(params.get(f"mu.x{j}", 0.0) * x[j] for j in range(6))
+            out["inclusion_offset"] = float((mu - 0.5 * cls.image.width_px) * cls.image.pixel_m)
+        if "mu.x0" in params:
+            out["image_scale"] = float(-params["mu.x0"])
+        if "omega.1" in params:
+            out["omega_offset"] = float(params["omega.1"])
+        return out
+
     def _apply_params(self) -> None:
         # Hooke's law: the surface's spring, N/m; damped near critically for its mass.
         j = self.model.joint("tissue")
