@@ -235,3 +235,50 @@ def test_sensorimotor_up_runs_the_whole_stack_and_ctrl_c_stops_it(port):
     assert "[up] stopped:" in out
     for name in ("sim", "camera", "estimator", "controller", "router"):
         assert f"{name} (0)" in out or f"{name} (-2)" in out, out[-2000:]
+
+
+@pytest.mark.parametrize("method", ["distributed", "combined"])
+def test_the_units_survive_relocation_swap_and_restore_over_zenoh(procs, tmp_path, method):
+    """The paper's distributed estimation on the beam through every path that forgets:
+    an announced relocation, a sensor swap, a snapshot saved and loaded.  (Each killed
+    the estimator once: the units' forgetting factor shadowed forget(rows).)"""
+    import time
+
+    t0 = time.monotonic()
+    snap = str(tmp_path / "estimator.msgpack")
+    start_stack(procs, "beam", method=method, estimator_args=("--snapshot", snap))
+    converged(procs)
+    times = {"converged": time.monotonic() - t0}
+    ok, out = procs.query(
+        "sensors/camera/control?format=json",
+        json.dumps({"op": "relocate", "rotate": [0, 0, 0.3], "about": [0.64, 0.0, 0.3]}),
+    )
+    assert ok, out
+    t1 = time.monotonic()
+    wait_for(
+        lambda: any(e["event"] == "recalibrated" for e in estimator(procs)["events"]),
+        timeout=10,
+        what="the recalibration event",
+    )
+    converged(procs)
+    times["relocated"] = time.monotonic() - t1
+    procs.stop("camera")
+    t2 = time.monotonic()
+    procs.start("tracker", "--scene", "beam")
+    procs.wait_alive("tracker", "estimator")
+    wait_for(
+        lambda: estimator(procs)["owners"] == {"kappa": "tracker", "theta": "tracker"},
+        timeout=20,
+        what="the tracker's takeover",
+    )
+    converged(procs)
+    times["swapped"] = time.monotonic() - t2
+    for op in ("save", "load"):
+        ok, out = procs.query("estimator/control?format=json", json.dumps({"op": op}))
+        assert ok and out["op"] == op, out
+    e = estimator(procs)
+    assert e["method"] == method and e["snapshots"]["loaded"] == 1
+    assert e["counters"]["unreached"] == 0  # the box covers where the beam went
+    assert procs.procs["estimator"].poll() is None  # alive throughout
+    converged(procs)
+    print(f"{method}: seconds to converge {times}")

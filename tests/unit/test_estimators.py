@@ -711,3 +711,28 @@ def test_offsets_unknown_at_construction_are_seeded_by_the_first_sample():
     np.testing.assert_allclose(est.parameters[[1, 3]], [2.0, -1.0])  # the slopes kept
     with pytest.raises(ValueError, match="solver: expected one of lstsq, gradient"):
         Parametric(reg, np.zeros(4), solver="newton")
+
+
+def test_a_sample_no_unit_reaches_is_counted_as_such_and_teaches_nothing():
+    from sensorimotor.estimation import Distributed
+
+    d = Distributed([[0.0, 0.0], [1.0, 0.0]], 1, sigma=0.1, A0=[[1.0, 1.0]])
+    d.observe(np.zeros(2), [0.0], x=[10.0, 10.0])
+    up = d.observe(np.array([0.01, 0.0]), [5.0], x=[10.01, 10.0])
+    assert up.status == "unreached" and d.counters["unreached"] == 1
+    assert d.counters["updates"] == 0
+    np.testing.assert_array_equal(d.units, [[[1.0, 1.0]], [[1.0, 1.0]]])
+
+
+def test_the_neighbourhood_weighs_each_coordinate_by_its_own_length():
+    """Metres and radians: with scale (0.1 m, 1 rad) a unit 0.05 m away in x is as near
+    as one 0.5 rad away in the angle; unscaled, the angle's unit would be far nearer."""
+    from sensorimotor.estimation import Distributed
+
+    d = Distributed([[0.05, 0.0], [0.0, 0.6]], 1, sigma=1.0, scale=[0.1, 1.0])
+    assert d.winner([0.0, 0.0]) == 0
+    plain = Distributed([[0.05, 0.0], [0.0, 0.6]], 1, sigma=1.0)
+    assert plain.winner([0.0, 0.0]) == 0
+    assert d.winner([0.0, 0.4]) == 1 and plain.winner([0.06, 0.4]) == 1
+    with pytest.raises(ValueError, match="scale: expected 2 lengths > 0"):
+        Distributed([[0.0, 0.0]], 1, scale=[1.0, 0.0])

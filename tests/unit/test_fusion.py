@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from sensorimotor.control import motor_action
-from sensorimotor.logic.fusion import FeatureSample, Fusion
+from sensorimotor.logic.fusion import METHODS, FeatureSample, Fusion
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import reply_payload
 from sensorimotor.scenes import BeamScene
+from sensorimotor.sensors import SensorSpec
 
 #: A linear "beam": y = A x (m = 2, n = 4), of the size of the real one's Jacobian.
 A_TRUE = np.array([[-250.0, 2.0, -10.0, 4.0], [5.0, 0.5, 2.0, -1.2]])
@@ -425,3 +426,29 @@ def test_a_reset_starts_from_the_a0_it_is_given_and_says_which():
         with pytest.raises(ValueError, match="A0: expected"):
             f.reset(bad)
     np.testing.assert_array_equal(f.jacobian(), A)  # a refused reset changes nothing
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_fusion_path_that_forgets_works_for_every_method(method):
+    """A takeover, an announced recalibration, a sim restart and a snapshot restore each
+    forget rows' last samples; none may fail, for any method (Distributed's forgetting
+    factor once shadowed forget(rows), and every one of these paths raised)."""
+    from sensorimotor.logic.loop import Loop
+
+    with Loop("beam", ["tracker"], method=method) as loop:
+        loop.run(15)
+        c = loop.scene.backbone().mean(axis=0)
+        loop.sensor("tracker").relocate({"rotate": [0.0, 0.0, 0.2], "about": c.tolist()})
+        loop.run(10)
+        loop.swap("tracker", "tracker", SensorSpec(id="tracker2", seed=7))
+        loop.run(10)
+        f = loop.fusion
+        events = [e["event"] for e in f.events]
+        assert "recalibrated" in events and "takeover" in events
+        f.on_state(0.0, 1, loop.scene.x_target.copy())  # seq went back: a sim restart
+        assert f.events[-1]["event"] == "sim-restart"
+        snap = f.snapshot()
+        again = Fusion("beam", method)
+        again.restore(snap)
+        np.testing.assert_allclose(again.jacobian(), f.jacobian())
+        assert np.isfinite(loop.fusion.jacobian()).all() and loop.errors[-1] is not None

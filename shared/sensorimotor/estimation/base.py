@@ -25,7 +25,7 @@ from sensorimotor import _validate as check
 from sensorimotor import arrays
 
 #: Names of the counters every estimator keeps.
-COUNTERS = ("recorded", "updates", "skipped", "rejected", "inflations", "bounded")
+COUNTERS = ("recorded", "updates", "skipped", "rejected", "unreached", "inflations", "bounded")
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,8 @@ class Update:
     status : str
         ``"recorded"`` (first sample of these rows: y stored, nothing learned),
         ``"updated"``, ``"skipped"`` (motion too small to carry information; the motion is
-        kept and added to the next one) or ``"rejected"`` (gated as an outlier).
+        kept and added to the next one), ``"rejected"`` (gated as an outlier) or
+        ``"unreached"`` (a distributed network none of whose units the sample reaches).
     rows : ndarray of int, shape (k,)
         The feature rows this observation measured.
     innovation : ndarray, shape (k,) or None

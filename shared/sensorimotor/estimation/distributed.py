@@ -96,7 +96,11 @@ class Distributed(Estimator):
     m : int
         Number of features.
     sigma : float, optional
-        Neighbourhood width σ; by default the median distance between nearest centres.
+        Neighbourhood width σ, in scaled units (see ``scale``); by default the median
+        distance between nearest centres.
+    scale : array_like, shape (n,), optional
+        Length of each coordinate's unit: distances are ‖(x̄ − x) / scale‖, so that metres
+        and radians weigh alike (the estimator service uses the box's widths).  Default 1.
     rate : float
         Step of the gradient on Wˡ, normalised by tr Mˡ (converges for 0 < rate < 2).
     A0 : array_like, shape (m, n), optional
@@ -142,15 +146,20 @@ class Distributed(Estimator):
         cutoff: float = 3.0,
         placement_rate: float = 0.0,
         min_step: float = 1e-9,
+        scale=None,
     ):
         C = check.matrix("centres", centres, (None, None))
         super().__init__(m, C.shape[1])
+        w = np.ones(self.n) if scale is None else check.vector("scale", scale, self.n)
+        if not (w > 0).all():
+            raise ValueError(f"scale: expected {self.n} lengths > 0, got {w.tolist()}")
+        self._scale = w.copy()
         self._centres0 = C.copy()
         self._centres = C.copy()
         N = C.shape[0]
         if sigma is None:
             if N > 1:
-                d2 = ((C[:, None] - C[None]) ** 2).sum(-1)
+                d2 = (((C[:, None] - C[None]) / w) ** 2).sum(-1)
                 np.fill_diagonal(d2, np.inf)
                 sigma = float(np.median(np.sqrt(d2.min(1))))
             else:
@@ -194,7 +203,7 @@ class Distributed(Estimator):
     def winner(self, x) -> int:
         """Index of the unit nearest to x."""
         x = check.vector("x", x, self.n)
-        return int(np.argmin(((self._centres - x) ** 2).sum(1)))
+        return int(np.argmin((((self._centres - x) / self._scale) ** 2).sum(1)))
 
     @property
     def jacobian(self) -> np.ndarray:
@@ -235,7 +244,8 @@ class Distributed(Estimator):
         e = delta - self._units[win] @ u
         saved = [a.copy() for a in (self._M, self._B, self._units, self._centres, self._mean_uu)]
         with np.errstate(over="ignore", invalid="ignore"):
-            self._fit(self._accumulate(x_mid, u, delta))
+            live = self._accumulate(x_mid, u, delta)
+            self._fit(live)
             if self.combined:
                 # Descend V = γ/2‖Âu − δ‖² on the winner: Â ← Â + Γ (δ − Âu) uᵀ / uᵀu
                 A = self._units[win]
@@ -248,13 +258,17 @@ class Distributed(Estimator):
             self._M, self._B, self._units, self._centres, self._mean_uu = saved
             self._counters.bump("rejected")
             return Update("rejected", r, innovation=e)
+        if live.size == 0 and not self.combined:
+            # Beyond every unit's reach: nothing learned, and said so (not an update).
+            self._counters.bump("unreached")
+            return Update("unreached", r, innovation=e)
         self._counters.bump("updates")
         return Update("updated", r, innovation=e)
 
     def _accumulate(self, x_mid, u, delta) -> np.ndarray:
         """Add one sample to every unit's statistics; returns the units it reached."""
-        d2 = ((self._centres - x_mid) ** 2).sum(-1)
-        # hˡ = exp(−‖x̄ˡ − x‖² / 2σ²), truncated beyond ``cutoff`` σ
+        d2 = (((self._centres - x_mid) / self._scale) ** 2).sum(-1)
+        # hˡ = exp(−‖(x̄ˡ − x)/w‖² / 2σ²), truncated beyond ``cutoff`` σ
         h = np.exp(-d2 / (2.0 * self.sigma * self.sigma))
         h[d2 > (self.cutoff * self.sigma) ** 2] = 0.0
         live = np.flatnonzero(h)
@@ -295,6 +309,7 @@ class Distributed(Estimator):
             "centres": self._centres0.tolist(),
             "m": self.m,
             "sigma": self.sigma,
+            "scale": self._scale.tolist(),
             "rate": self.rate,
             "A0": self._A0.tolist(),
             "combined": self.combined,

@@ -62,6 +62,8 @@ def _units(A0, p, priors, ctx, combined: bool) -> Estimator:
     m, n = A0.shape
     lo, hi = (np.asarray(b, dtype=float) for b in priors.box)
     centres = grid_centres(lo, hi, [int(p.pop("grid"))] * n)
+    # distances in units of the box's widths: metres and radians weigh alike
+    p.setdefault("scale", (hi - lo).tolist())
     return Distributed(centres, m, A0=A0, combined=combined, **p)
 
 

@@ -81,6 +81,7 @@ class SensorTrack:
                 "recorded",
                 "skipped",
                 "rejected",
+                "unreached",
                 "lost",
                 "standby",
                 "unpaired",
