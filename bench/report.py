@@ -41,6 +41,10 @@ BENCHMARKS = {
         "python bench/loop.py",
         "the in-process closed loop: every method against the oracle, relocation, swap",
     ),
+    "memory": (
+        "python bench/memory.py",
+        "the distributed units' memory on the beam: a tour of three regions and back",
+    ),
     "closed_loop": (
         "python bench/closed_loop.py",
         "over Zenoh, every service a process: cycles/s, features→command latency, steps",
