@@ -53,3 +53,13 @@ def write(name: str, payload: dict) -> Path:
 
 def progress(msg: str) -> None:
     print(f"  … {msg}", file=sys.stderr, flush=True)
+
+
+def quick_arguments(doc: str, seeds: int = 5, quick_seeds: int = 2):
+    """The ``--quick`` flag every benchmark takes: (quick, the seeds to run)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer seeds and steps (a smoke run)")
+    a = ap.parse_args()
+    return a.quick, range(quick_seeds if a.quick else seeds)

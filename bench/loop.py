@@ -14,13 +14,12 @@ Writes bench/results/loop.json.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import one_core, progress, table, write
+from _common import one_core, progress, quick_arguments, table, write
 
 one_core()
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -113,11 +112,8 @@ def mean(rows, key):
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args()
-    seeds = range(2 if a.quick else 5)
-    phase = 80 if a.quick else 120
+    quick, seeds = quick_arguments(__doc__)
+    phase = 80 if quick else 120
     beam, us = [], []
     for gain in (0.3, 0.6):
         for method in ("broyden", "kalman"):

@@ -28,13 +28,12 @@ Writes bench/results/memory.json.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import one_core, progress, table, write
+from _common import one_core, progress, quick_arguments, table, write
 
 one_core()
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -88,11 +87,8 @@ def tour(method: str, seed: int, steps: int) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args()
-    seeds = range(2 if a.quick else 5)
-    steps = 60 if a.quick else 100
+    quick, seeds = quick_arguments(__doc__)
+    steps = 60 if quick else 100
     rows, runs = [], []
     for method in METHODS:
         res = []
