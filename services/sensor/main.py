@@ -29,7 +29,7 @@ from sensorimotor import config, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import MessageError, decode, encode
-from sensorimotor.scenes import SCENES
+from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.sensors import SensorSpec, make_sensor
 from sensorimotor.transport.bus import RateLimitedLog
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -47,8 +47,7 @@ class SensorServiceSettings:
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        if self.scene not in SCENES:
-            raise ValueError(f"scene: expected one of {sorted(SCENES)}, got {self.scene!r}")
+        scene_class(self.scene)  # a known scene, or a ValueError naming it
 
 
 #: This service's settings (``sensorimotor up`` checks the environment against them).

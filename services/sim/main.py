@@ -30,7 +30,7 @@ from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import Encoder, MessageError, check_request, decode, parse_request
-from sensorimotor.scenes import SCENES, make_scene
+from sensorimotor.scenes import SCENES, make_scene, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, serve
 
@@ -54,8 +54,7 @@ class SimSettings:
     params: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        if self.scene not in SCENES:
-            raise ValueError(f"scene: expected one of {sorted(SCENES)}, got {self.scene!r}")
+        scene_class(self.scene)  # a known scene, or a ValueError naming it
         if self.mode not in MODES:
             raise ValueError(f"mode: expected lockstep or realtime, got {self.mode!r}")
         for name in ("control_period", "command_timeout", "republish"):

@@ -282,12 +282,11 @@ class Parametric(Estimator):
         e = y - L[(self._win_len[1] - 1) % self.window] @ self._pi
         if not hasattr(self.regressor, "offsets"):
             return self._solve_plain(L, self._win_y[:k], r, e)
-        xs = self._win_x[:k]
-        shift = np.asarray(self.regressor(xs.mean(axis=0))) - np.asarray(
-            self.regressor(np.zeros(self.n))
-        )
+        xbar = self._win_x[:k].mean(axis=0)
+        shift = np.asarray(self.regressor(xbar)) - np.asarray(self.regressor(np.zeros(self.n)))
         Phi = (L - shift).reshape(k * self.m, self.p)
-        res = self._win_y[:k].reshape(k * self.m) - Phi @ self._pi_centred(xs.mean(axis=0))
+        theta0 = self._pi_centred(xbar)
+        res = self._win_y[:k].reshape(k * self.m) - Phi @ theta0
         c = self._floor.copy()
         c[self.regressor.offsets] = np.sqrt(k)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -300,8 +299,7 @@ class Parametric(Estimator):
             return Update("skipped", r, innovation=e)
         keep = sv >= 1.0
         dz = Vt[keep].T @ ((U[:, keep].T @ res) / sv[keep])
-        theta = self._pi_centred(xs.mean(axis=0)) + dz / c
-        pi = self._uncentre(theta, xs.mean(axis=0))
+        pi = self._uncentre(theta0 + dz / c, xbar)
         return self._accept(pi, r, e)
 
     def _solve_plain(self, L, Y, r, e) -> Update:
