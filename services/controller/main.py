@@ -68,6 +68,10 @@ class ControllerSettings:
         Actions pinned at a workspace bound without progress before one probe inwards,
         and its step as a fraction of the box (0: never probe; see
         :mod:`sensorimotor.logic.servo`).
+    explore_fraction, explore_tries, explore_wait : float, int, int
+        The probe of a column of Â that is unknown (exactly zero), as a fraction of the
+        box, how many doubling probes it gets (0: never explore), and the actions
+        between rounds of them.
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
@@ -83,6 +87,9 @@ class ControllerSettings:
     recover_after: int = _D["recover_after"]
     probe_after: int = _D["probe_after"]
     probe_fraction: float = _D["probe_fraction"]
+    explore_fraction: float = _D["explore_fraction"]
+    explore_tries: int = _D["explore_tries"]
+    explore_wait: int = _D["explore_wait"]
 
     def __post_init__(self):
         scene_class(self.scene)  # a known scene, or a ValueError naming it
@@ -108,6 +115,9 @@ class ControllerService:
             recover_after=s.recover_after,
             probe_after=s.probe_after,
             probe_fraction=s.probe_fraction,
+            explore_fraction=s.explore_fraction,
+            explore_tries=s.explore_tries,
+            explore_wait=s.explore_wait,
         )
         self.ep = Endpoints(session)
         self.seq = 0

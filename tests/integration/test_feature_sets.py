@@ -5,6 +5,7 @@ announces; the controller follows the estimator's rows."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -19,7 +20,7 @@ from sensorimotor.transport.local import LocalStack, NoReply
 pytestmark = pytest.mark.integration
 
 
-def _up(stack: LocalStack, *args: str) -> subprocess.Popen:
+def _up(stack: LocalStack, *args: str, env=None) -> subprocess.Popen:
     return subprocess.Popen(
         [
             *(sys.executable, "-m", "sensorimotor.cli", "up", "--lockstep"),
@@ -28,6 +29,7 @@ def _up(stack: LocalStack, *args: str) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env=None if env is None else {**os.environ, **env},
     )
 
 
@@ -40,7 +42,13 @@ def _converged(stack: LocalStack, features: list[str], timeout: float):
             ok, st = stack.query("controller/state?format=json", timeout=3.0)
         except NoReply:
             ok = False
-        if ok and st["names"] == features and st["error_norm"] is not None:
+        # (initial_error_norm is None until the controller's first action)
+        if (
+            ok
+            and st["names"] == features
+            and st["error_norm"] is not None
+            and st["initial_error_norm"]
+        ):
             recent = [*recent[-4:], st["error_norm"] / st["initial_error_norm"]]
             if len(recent) == 5 and np.median(recent) <= 0.05:
                 return st, stack.query("estimator/state?format=json")[1]
@@ -62,6 +70,7 @@ def test_up_converges_on_every_feature_set(request, args, index):
     features = list(scene.feature_sets[index].names)
     stack = LocalStack("fs" + str(abs(hash(request.node.nodeid)) % 10**6))
     proc = _up(stack, *args)
+    failure = None
     try:
         stack.connect(timeout=30)
         ctl, est = _converged(stack, features, timeout=90)
@@ -70,9 +79,39 @@ def test_up_converges_on_every_feature_set(request, args, index):
         if "--method" in args:
             assert est["method"] == args[args.index("--method") + 1]
         assert any(e["event"] == "features" for e in est["events"]) == (index > 0)
+    except Exception as exc:
+        failure = exc
     finally:
         if stack.client is not None:
             stack.client.close()
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
+    if failure is not None:
+        raise AssertionError(f"{failure}\n--- sensorimotor up:\n{out[-4000:]}") from failure
     assert proc.returncode == 0, out[-3000:]
+
+
+def test_from_scratch_over_zenoh_the_controller_explores_then_converges(request):
+    """The estimator starts from A0 = 0 (its setting, from the environment): the
+    controller says it explores, n = 2 orthogonal probes, then the loop converges.
+    (A reset to zeros in a running stack is not caught: the estimator's first update
+    learns from the robot's last small motions, and its columns are no longer exactly
+    zero; it needs the estimator to say which columns it knows.)"""
+    stack = LocalStack("scratch" + str(abs(hash(request.node.nodeid)) % 10**6))
+    proc = _up(stack, "--scene", "planar", env={"SENSORIMOTOR_A0": "[[0, 0], [0, 0]]"})
+    failure = None
+    try:
+        stack.connect(timeout=30)
+        st, est = _converged(stack, ["u1", "v1"], timeout=90)
+        # n = 2 orthogonal probes (a second, doubled round where the bus lagged the estimate)
+        assert set(st["explored"]) == {"q1", "q2"} and 2 <= st["counts"]["explorations"] <= 4
+        assert np.all(np.abs(est["jacobian"]) > 0)  # every entry learned from nothing
+    except Exception as exc:
+        failure = exc
+    finally:
+        if stack.client is not None:
+            stack.client.close()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    if failure is not None:
+        raise AssertionError(f"{failure}\n--- sensorimotor up:\n{out[-4000:]}") from failure

@@ -67,3 +67,26 @@ def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
         errors = loop.run(400)
         assert errors[-1] <= 0.05 * loop.servo.e0_norm
         assert loop.servo.counts["probes"] >= 1
+
+
+def test_from_scratch_the_robot_explores_then_reaches_its_target():
+    """A0 = 0: n orthogonal probes, then the law; no column of the true Jacobian above 5%
+    of its largest entry is left at zero.  (On the ultrasound scene a 2 mm probe of the
+    elevation learns 1 px of speckle as ∂μ/∂p_y and the probe then leaves the image
+    slice: not yet; and Broyden's first secant, at gain 0.3, is too weak on the beam.)"""
+    from sensorimotor.sensors import SensorSpec
+
+    for scene, sensors, n_probes in (
+        ("beam", ["camera"], 4),
+        ("planar", [("tracker", SensorSpec(), {"points": 1})], 2),
+        ("planar", [("tracker", SensorSpec(), {"points": 2})], 2),
+    ):
+        with Loop(scene, sensors, method="kalman") as loop:
+            loop.fusion.reset("zeros")
+            loop.run(150)
+            assert loop.servo.counts["explorations"] == n_probes, scene
+            assert loop.steps_to_converge(0) is not None, scene
+            if loop.fusion.features == list(loop.scene.feature_names):
+                T, A = loop.scene.ground_truth_jacobian(), loop.fusion.jacobian()
+                big = np.abs(T) > 0.05 * np.abs(T).max()
+                assert not np.any(big & (A == 0.0)), scene

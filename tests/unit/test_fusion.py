@@ -452,3 +452,63 @@ def test_every_fusion_path_that_forgets_works_for_every_method(method):
         again.restore(snap)
         np.testing.assert_allclose(again.jacobian(), f.jacobian())
         assert np.isfinite(loop.fusion.jacobian()).all() and loop.errors[-1] is not None
+
+
+def test_from_a_zero_jacobian_the_servo_probes_each_column_inwards_once():
+    s, clock = servo(target=[-6.0, -0.3], limit=None)
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    x = np.array([0.2, -0.3, 0.0, 0.0])  # nearer the upper bound in px, the lower in py
+    A = np.zeros((2, 4))
+    s.on_jacobian(names, task, A)
+    probes = []
+    for seq in range(1, 12):
+        clock.now += 0.05
+        s.on_state(x, lo, hi)
+        s.on_features(reading("cam", 0.05 * seq, seq, names, np.array([-4.0, -0.2])))
+        u, st = s.action()
+        if st != "exploring":
+            break  # every column known: the law
+        if not np.any(u):
+            assert "waiting" in s.reason
+            s.on_jacobian(names, task, A)  # an estimate that has seen the probe
+            continue
+        assert st == "exploring" and np.count_nonzero(u) == 1  # one coordinate alone
+        j = int(np.flatnonzero(u)[0])
+        probes.append((j, u[j]))
+        assert lo[j] <= x[j] + u[j] <= hi[j]
+        A[:, j] = [1.0, 0.5]  # learned
+    assert [j for j, _ in probes] == [0, 1, 2, 3]
+    widths = hi - lo
+    np.testing.assert_allclose(
+        [v for _, v in probes], [-0.02 * w if j == 0 else 0.02 * w for j, w in enumerate(widths)]
+    )
+    assert s.counts["explorations"] == 4
+    assert st == "converging"
+
+
+def test_a_full_rank_estimate_is_not_explored_and_a_dead_column_gives_up():
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s, clock = servo(target=[-6.0, -0.3], limit=None, explore_tries=2)
+    s.on_jacobian(names, task, [[-100.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, -0.5]])  # crude A0
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
+    assert s.action()[1] == "converging"  # rank 2 = min(m, n): no exploration
+    # From A0 = 0 with px a dead column (it never learns): probed twice, doubling (no
+    # bounds known: in task units), then it counts as zero and the law takes over.
+    s, clock = servo(target=[-6.0, -0.3], limit=None, explore_tries=2)
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
+    A = np.zeros((2, 4))
+    px = []
+    for _ in range(40):  # 4 probes, explore_wait actions, the doubled one, the wait again
+        clock.now += 0.05
+        s.on_jacobian(names, task, A)
+        u, st = s.action()
+        if st != "exploring":
+            break
+        j = int(np.flatnonzero(u)[0]) if np.any(u) else None
+        if j == 0:
+            px.append(u[0])
+        elif j is not None:
+            A[:, j] = [1.0 + j, 3.0 - j]
+    assert px == [0.02, 0.04] and s.report()["explored"]["px"] == 2
+    assert st == "converging"

@@ -23,6 +23,15 @@ Status, as ``controller/state`` reports it:
   slice) and nothing brings them back.  Back at x_good with the feature still lost, it
   holds.
 - ``stale``: features or Jacobian older than ``stale_after``: u = 0.
+- ``exploring``: Â is rank-deficient (rank below min(m, n): the law cannot act on
+  every feature) and some of its columns are exactly zero, so nothing has been learned
+  of those coordinates (a model built from scratch, A0 = 0) and the law would never
+  move them.  An episode of exploration then probes every such column, one per action:
+  that coordinate alone steps by ``explore_fraction`` of its box width, inwards from
+  the nearer bound: from A0 = 0, n orthogonal probes, back to back.  After
+  ``explore_wait`` actions for the estimate to catch up, a column still zero is probed
+  again with twice the step, ``explore_tries`` times at most; then it counts as truly
+  zero.
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
@@ -93,6 +102,13 @@ class Servo:
         inwards (module notes); 0 never probes.
     probe_fraction : float
         The probe's step, as a fraction of the coordinate's box width.
+    explore_fraction : float
+        An unknown column's probe, as a fraction of the coordinate's box width (module
+        notes); 0 never explores.
+    explore_tries : int
+        Probes of one unknown column, each twice the last, before it counts as zero.
+    explore_wait : int
+        Actions between rounds of probes, for the estimate to catch up.
     """
 
     def __init__(
@@ -107,6 +123,9 @@ class Servo:
         recover_after: int = _D["recover_after"],
         probe_after: int = _D["probe_after"],
         probe_fraction: float = _D["probe_fraction"],
+        explore_fraction: float = _D["explore_fraction"],
+        explore_tries: int = _D["explore_tries"],
+        explore_wait: int = _D["explore_wait"],
         clock=time.monotonic,
     ):
         cls = scene_class(scene)
@@ -124,6 +143,7 @@ class Servo:
                 "holds",
                 "recovering",
                 "probes",
+                "explorations",
                 "rejected_targets",
                 "rejected_jacobians",
                 "errors",
@@ -133,6 +153,13 @@ class Servo:
         self.recover_after = check.count("recover_after", recover_after)
         self.probe_after = check.count("probe_after", probe_after)
         self.probe_fraction = _positive("probe_fraction", probe_fraction)
+        self.explore_fraction = _positive("explore_fraction", explore_fraction, zero=True)
+        self.explore_tries = check.count("explore_tries", explore_tries)
+        self.explore_wait = check.count("explore_wait", explore_wait)
+        self._explored: dict[int, int] = {}  # probes so far of each unknown column
+        self._known: set[int] = set()  # columns seen non-zero
+        self._since_probe = 0  # actions since the last exploring probe
+        self._exploring = False  # in an episode of exploration
         self._pinned_for, self._pinned_best = 0, np.inf
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
@@ -306,6 +333,13 @@ class Servo:
         e = y - self.target
         if self.e0_norm is None:
             self.e0_norm = float(np.linalg.norm(e))
+        if self.explore_fraction > 0 and (self._exploring or self._rank_deficient()):
+            # an episode, once begun, probes every unknown column (n probes from A0 = 0):
+            # stopping at rank m left the beam's other columns at zero, and it diverged
+            unknown = self._unknown_columns()
+            self._exploring = bool(unknown)
+            if unknown:
+                return self._explore(unknown)
         # ē = sat(e / s, limit) · s: the saturation in scaled units, direction kept
         e_bar = sat(e / self.scale, self.limit) * self.scale
         try:
@@ -386,6 +420,66 @@ class Servo:
         self.last_u = u
         return u, self.status
 
+    def _rank_deficient(self) -> bool:
+        """Whether Â (scaled: rows in comparable units) has rank below min(m, n)."""
+        s = np.linalg.svd(self.A / self.scale[:, None], compute_uv=False)
+        return int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) < min(self.m, self.n)
+
+    def _unknown_columns(self) -> list[int]:
+        """Columns of Â that are exactly zero and not yet probed ``explore_tries`` times.
+        A column that was non-zero and is zero again (the estimator was reset) starts
+        afresh."""
+        zero = ~np.any(self.A != 0.0, axis=0)
+        self._known |= {int(j) for j in np.flatnonzero(~zero)}
+        for j in np.flatnonzero(zero):
+            if int(j) in self._known:
+                self._known.discard(int(j))
+                self._explored.pop(int(j), None)
+        return [
+            int(j)
+            for j in np.flatnonzero(zero)
+            if self._explored.get(int(j), 0) < self.explore_tries
+        ]
+
+    def _explore(self, unknown: list[int]):
+        """Probe the unknown columns in rounds (module notes): the first probes each once,
+        back to back; before each later one, ``explore_wait`` actions let the estimate
+        catch up (over the bus it lags the probe), then the columns still zero get twice
+        the step."""
+        tries = {j: self._explored.get(j, 0) for j in unknown}
+        r = min(tries.values())
+        if r > 0 and self._since_probe < self.explore_wait:
+            self._since_probe += 1
+            self.status = "exploring"
+            self.reason = "waiting for an estimate that has seen the probes"
+            self.counts["holds"] += 1
+            self.last_u = np.zeros(self.n)
+            return self.last_u, self.status
+        j = next(j for j in unknown if tries[j] == r)
+        self._explored[j] = r + 1
+        self._since_probe = 0
+        step = self.explore_fraction * 2.0**r
+        u = np.zeros(self.n)
+        if self.bounds is not None and self.x is not None:
+            lo, hi = self.bounds
+            # inwards: towards the farther bound, and never past it
+            up = hi[j] - self.x[j] >= self.x[j] - lo[j]
+            room = (hi[j] - self.x[j]) if up else (self.x[j] - lo[j])
+            u[j] = min(step * (hi[j] - lo[j]), max(room, 0.0)) * (1.0 if up else -1.0)
+        else:
+            u[j] = step
+        if self.x is not None:
+            self.x_good = self.x.copy()  # every feature was measured here: a probe that
+            # takes one out of view (the inclusion out of its slice) comes back here
+        self.status = "exploring"
+        self.reason = (
+            f"probing {self.task[j]}: its column of Â is unknown (probe {r + 1} of "
+            f"{self.explore_tries})"
+        )
+        self.counts["explorations"] += 1
+        self.last_u = u
+        return u, self.status
+
     def _hold(self, u, status, reason):
         self.status, self.reason = status, reason
         self.counts["holds"] += 1
@@ -411,6 +505,7 @@ class Servo:
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
+            "explored": {self.task[j]: k for j, k in self._explored.items()},
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),
             "jacobian_method": self.A_method,
