@@ -5,6 +5,7 @@ announces; the controller follows the estimator's rows."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -20,8 +21,12 @@ from sensorimotor.transport.local import LocalStack, NoReply
 pytestmark = pytest.mark.integration
 
 
-def _up(stack: LocalStack, *args: str, env=None) -> subprocess.Popen:
-    return subprocess.Popen(
+@contextlib.contextmanager
+def _up(stack: LocalStack, *args: str, env=None):
+    """``sensorimotor up --lockstep`` on the stack's router, with the stack's client
+    connected; stopped (SIGINT) at the end.  A failure inside carries up's own output,
+    and up must have exited 0."""
+    proc = subprocess.Popen(
         [
             *(sys.executable, "-m", "sensorimotor.cli", "up", "--lockstep"),
             *("--robot", stack.robot, "--router", stack.endpoint, *args),
@@ -31,6 +36,20 @@ def _up(stack: LocalStack, *args: str, env=None) -> subprocess.Popen:
         text=True,
         env=None if env is None else {**os.environ, **env},
     )
+    failure = None
+    try:
+        stack.connect(timeout=30)
+        yield proc
+    except Exception as exc:
+        failure = exc
+    finally:
+        if stack.client is not None:
+            stack.client.close()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    if failure is not None:
+        raise AssertionError(f"{failure}\n--- sensorimotor up:\n{out[-4000:]}") from failure
+    assert proc.returncode == 0, out[-3000:]
 
 
 def _converged(stack: LocalStack, features: list[str], timeout: float):
@@ -69,26 +88,13 @@ def test_up_converges_on_every_feature_set(request, args, index):
     scene = scene_class(args[1])
     features = list(scene.feature_sets[index].names)
     stack = LocalStack("fs" + str(abs(hash(request.node.nodeid)) % 10**6))
-    proc = _up(stack, *args)
-    failure = None
-    try:
-        stack.connect(timeout=30)
+    with _up(stack, *args):
         ctl, est = _converged(stack, features, timeout=90)
         assert est["features"] == features and ctl["names"] == features
         assert len(ctl["features"]) == len(features)
         if "--method" in args:
             assert est["method"] == args[args.index("--method") + 1]
         assert any(e["event"] == "features" for e in est["events"]) == (index > 0)
-    except Exception as exc:
-        failure = exc
-    finally:
-        if stack.client is not None:
-            stack.client.close()
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    if failure is not None:
-        raise AssertionError(f"{failure}\n--- sensorimotor up:\n{out[-4000:]}") from failure
-    assert proc.returncode == 0, out[-3000:]
 
 
 def test_from_scratch_over_zenoh_the_controller_explores_then_converges(request):
@@ -98,20 +104,8 @@ def test_from_scratch_over_zenoh_the_controller_explores_then_converges(request)
     learns from the robot's last small motions, and its columns are no longer exactly
     zero; it needs the estimator to say which columns it knows.)"""
     stack = LocalStack("scratch" + str(abs(hash(request.node.nodeid)) % 10**6))
-    proc = _up(stack, "--scene", "planar", env={"SENSORIMOTOR_A0": "[[0, 0], [0, 0]]"})
-    failure = None
-    try:
-        stack.connect(timeout=30)
+    with _up(stack, "--scene", "planar", env={"SENSORIMOTOR_A0": "[[0, 0], [0, 0]]"}):
         st, est = _converged(stack, ["u1", "v1"], timeout=90)
         # n = 2 orthogonal probes (a second, doubled round where the bus lagged the estimate)
         assert set(st["explored"]) == {"q1", "q2"} and 2 <= st["counts"]["explorations"] <= 4
         assert np.all(np.abs(est["jacobian"]) > 0)  # every entry learned from nothing
-    except Exception as exc:
-        failure = exc
-    finally:
-        if stack.client is not None:
-            stack.client.close()
-        proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-    if failure is not None:
-        raise AssertionError(f"{failure}\n--- sensorimotor up:\n{out[-4000:]}") from failure
