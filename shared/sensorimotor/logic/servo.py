@@ -450,11 +450,9 @@ class Servo:
         r = min(tries.values())
         if r > 0 and self._since_probe < self.explore_wait:
             self._since_probe += 1
-            self.status = "exploring"
-            self.reason = "waiting for an estimate that has seen the probes"
-            self.counts["holds"] += 1
-            self.last_u = np.zeros(self.n)
-            return self.last_u, self.status
+            return self._hold(
+                np.zeros(self.n), "exploring", "waiting for an estimate that has seen the probes"
+            )
         j = next(j for j in unknown if tries[j] == r)
         self._explored[j] = r + 1
         self._since_probe = 0
