@@ -155,12 +155,8 @@ def parse(kind: str, argv=None):
     ap.add_argument("--latency", type=float, help="seconds from measuring to publishing")
     ap.add_argument("--dropout", type=float, help="probability of losing a measurement")
     ap.add_argument("--seed", type=int, help="noise seed")
-    ap.add_argument(
-        "--option",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="sensor option, value as JSON, e.g. width=640 or pos=[0.6,-0.9,0.45]",
+    config.name_value_argument(
+        ap, "--option", "sensor option, value as JSON, e.g. width=640 or pos=[0.6,-0.9,0.45]"
     )
     a = ap.parse_args(argv)
 

@@ -314,13 +314,7 @@ def parse(argv=None) -> SimSettings:
     ap.add_argument("--control-period", type=float)
     ap.add_argument("--command-timeout", type=float)
     ap.add_argument("--speed", type=float, help="realtime pacing factor (0: unpaced)")
-    ap.add_argument(
-        "--param",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="scene parameter, e.g. stiffness=3.0 (repeatable)",
-    )
+    config.name_value_argument(ap, "--param", "scene parameter, e.g. stiffness=3.0 (repeatable)")
     a = ap.parse_args(argv)
 
     def number(value: str) -> float:

@@ -264,6 +264,11 @@ def service_arguments(description: str, scenes=None):
     return ap
 
 
+def name_value_argument(ap, flag: str, help: str) -> None:
+    """A repeatable ``--flag NAME=VALUE`` argument (read it with :func:`name_values`)."""
+    ap.add_argument(flag, action="append", default=[], metavar="NAME=VALUE", help=help)
+
+
 def name_values(flag: str, items: list[str], value_of) -> dict[str, Any]:
     """``NAME=VALUE`` arguments (``--param stiffness=3``) to a dict, each value through
     ``value_of``; ValueError naming the flag and the item otherwise."""
