@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from sensorimotor.control import motor_action
-from sensorimotor.logic.fusion import METHODS, FeatureSample, Fusion
+from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.logic.servo import Servo
-from sensorimotor.messages import reply_payload
+from sensorimotor.messages import Features, reply_payload
 from sensorimotor.scenes import BeamScene
 from sensorimotor.sensors import SensorSpec
 
@@ -38,7 +38,7 @@ def rel_error(A, T=A_TRUE) -> float:
 
 
 def sample(sensor, seq, names, y, sigma, cal="c0"):
-    return FeatureSample(sensor, seq * 0.05, seq, names, np.asarray(y), np.asarray(sigma), cal)
+    return Features(sensor, seq * 0.05, seq, names, np.asarray(y), np.asarray(sigma), cal)
 
 
 def test_asynchronous_sensors_are_paired_by_sim_time_not_arrival():
@@ -207,7 +207,7 @@ def msgpack_round_trip(d):
 def reading(sensor, t, state_seq, names, y, reason=None):
     """A features record as the servo takes it (σ and calibration do not matter to it)."""
     y = None if y is None else np.asarray(y, dtype=float)
-    return FeatureSample(sensor, t, state_seq, list(names), y, np.zeros(len(names)), "", reason)
+    return Features(sensor, t, state_seq, list(names), y, np.zeros(len(names)), "", reason)
 
 
 def servo(**kw):

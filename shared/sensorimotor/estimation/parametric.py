@@ -210,8 +210,8 @@ class Parametric(Estimator):
         if self.seed and not hasattr(regressor, "offsets"):
             raise ValueError("seed: needs a regressor that names its offsets (AffineRegressor)")
         self.min_excitation = check.scalar("min_excitation", min_excitation, strict=True)
-        # the scale of a slope's column: the motion that determines it (see _solve)
-        self._floor = self.min_excitation * np.ones(self.p)
+        # each column's scale: a slope's is the motion that determines it (see _solve)
+        self._column_scale = self.min_excitation * np.ones(self.p)
         self._seeded = np.array([not self.seed])
         # y = L(x)π needs no differences: every observation, the first too, is data.
         self._y_known[:] = True
@@ -287,7 +287,7 @@ class Parametric(Estimator):
         Phi = (L - shift).reshape(k * self.m, self.p)
         theta0 = self._pi_centred(xbar)
         res = self._win_y[:k].reshape(k * self.m) - Phi @ theta0
-        c = self._floor.copy()
+        c = self._column_scale.copy()
         c[self.regressor.offsets] = np.sqrt(k)
         with np.errstate(over="ignore", invalid="ignore"):
             try:

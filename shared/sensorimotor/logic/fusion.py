@@ -41,9 +41,6 @@ from sensorimotor.scenes import FeatureSet, scene_class
 #: Method names the service takes (see :mod:`sensorimotor.estimation.registry`).
 METHODS = tuple(estimation.METHODS)
 
-#: A features message as the fusion takes it (the typed record of the wire's schema).
-FeatureSample = Features
-
 
 def _motion(x: np.ndarray, x_last: np.ndarray | None) -> np.ndarray:
     """u = x − x_last, with round-off zeroed: components below 1e-12 (a picometre, far
@@ -158,7 +155,7 @@ class Fusion:
         self.history = int(history)
         self.sensors: dict[str, SensorTrack] = {}
         self.events: deque[dict[str, Any]] = deque(maxlen=200)
-        self.waiting: deque[tuple[float, FeatureSample]] = deque()
+        self.waiting: deque[tuple[float, Features]] = deque()
         self.updates = 0
         self.switches = 0
         self.inflations = 0
@@ -306,7 +303,7 @@ class Fusion:
         self.events.append({"event": what, "sensor": sensor, "why": why, "t": self.t, **extra})
 
     # --------------------------------------------------------------- features
-    def on_features(self, fs: FeatureSample) -> dict[str, Any] | None:
+    def on_features(self, fs: Features) -> dict[str, Any] | None:
         """One features message; returns what it did (None if it only waits)."""
         tr = self._track(fs.sensor)
         tr.counts["messages"] += 1
@@ -328,7 +325,7 @@ class Fusion:
             tr.names, tr.rows = list(names), rows
         return tr.rows
 
-    def _apply(self, fs: FeatureSample) -> dict[str, Any]:
+    def _apply(self, fs: Features) -> dict[str, Any]:
         tr = self.sensors[fs.sensor]
         if fs.state_seq <= tr.last_seq:
             tr.counts["out_of_order"] += 1
