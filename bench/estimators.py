@@ -58,10 +58,10 @@ def _pass(make, U, Y) -> float:
 def bench_cost(quick: bool = False, repeats: int = 7) -> dict:
     makers = {
         "broyden": lambda m, n: Broyden(m, n, gain=0.3),
-        "gradient": lambda m, n: GradientDescent(m, n, rate=10.0),
-        "kalman": lambda m, n: KalmanBroyden(m, n, 1e-6, 1e-4),
-        "kalman_diff": lambda m, n: KalmanBroyden(m, n, 1e-6, 1e-4, filter_features=False),
-        "kalman_filterpy": lambda m, n: KalmanBroydenReference(m, n, 1e-6, 1e-4),
+        "gradient": lambda m, n: GradientDescent(m, n, rate=0.5),
+        "kalman": lambda m, n: KalmanBroyden(m, n, 1e-6, 1e-4, P0=1.0),
+        "kalman_diff": lambda m, n: KalmanBroyden(m, n, 1e-6, 1e-4, P0=1.0, filter_features=False),
+        "kalman_filterpy": lambda m, n: KalmanBroydenReference(m, n, 1e-6, 1e-4, P0=1.0),
     }
     rows, results = [], []
     for m, n in SIZES:
@@ -132,7 +132,7 @@ ARM = PlanarArmCamera()
 SIGMAS = [0.0, 0.25, 1.0, 2.0]
 GRID = {
     "broyden": [0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
-    "gradient": [100.0, 300.0, 1000.0, 2000.0, 4000.0],  # stable for γ‖u‖² < 2, ‖u‖ ≈ 0.02
+    "gradient": [0.05, 0.1, 0.2, 0.5, 1.0],  # relative to the mean ‖u‖² (0 < rate < 2)
     "kalman": [0.3, 1.0, 3.0, 10.0, 30.0],  # process noise, (px/rad)² per step
     "kalman_diff": [0.3, 1.0, 3.0, 10.0, 30.0],
     # order 2: (process noise of Â, of each Hessian entry)
@@ -175,24 +175,29 @@ def make_estimator(name, param, sigma, A0=None):
     )
 
 
-def jacobian_error(name, param, sigma, seeds, steps=2000, step=0.02):
+def _observe(est, u, y, x):
+    return est.observe(u, y, x=x) if est.needs_x else est.observe(u, y)
+
+
+def jacobian_error(name, param, sigma, seeds, steps=2000, step=0.02, make=None):
     """Mean over seeds of the mean relative error ‖Â − A‖/‖A‖ after 300 steps.
 
     Returns (mean, median) over the seeds: the per-path errors are heavy-tailed (a path
     that lingers where the map bends sharply can ruin a fixed-gain estimate for a while).
+    ``make(sigma, A0)``, if given, builds the estimator instead of ``name``/``param``.
     """
     errs = []
     for seed in seeds:
         rng = np.random.default_rng(1000 + seed)
-        est = make_estimator(name, param, sigma)
         x = X0.copy()
-        est.observe(np.zeros(2), ARM.features(x) + sigma * rng.standard_normal(2))
+        est = make(sigma, crude_guess(x)) if make else make_estimator(name, param, sigma)
+        _observe(est, np.zeros(2), ARM.features(x) + sigma * rng.standard_normal(2), x)
         e = []
         for t, (u, x) in enumerate(explore(ARM, steps, step, seed, x0=X0)):
-            est.observe(u, ARM.features(x) + sigma * rng.standard_normal(2))
+            _observe(est, u, ARM.features(x) + sigma * rng.standard_normal(2), x)
             if t >= 300:
                 A = ARM.jacobian(x)
-                e.append(np.linalg.norm(est.jacobian - A) / np.linalg.norm(A))
+                e.append(np.linalg.norm(est.jacobian_at(x) - A) / np.linalg.norm(A))
         errs.append(np.mean(e))
     return float(np.mean(errs)), float(np.median(errs))
 
@@ -209,28 +214,34 @@ def crude_guess(x):
 REGIMES = [("gentle", 0.3, 30.0), ("aggressive", 1.0, 50.0)]
 
 
-def closed_loop_steps(name, param, sigma, seed, gain, limit, targets=6, tol=5.0, cap=400):
+def closed_loop_steps(
+    name, param, sigma, seed, gain, limit, targets=6, tol=5.0, cap=400, make=None
+):
     """Steps to reach each target of a sequence (true error < tol px), summed; and the
-    number of targets not reached within ``cap`` steps."""
+    number of targets not reached within ``cap`` steps.  ``make(sigma, A0)``, if given,
+    builds the estimator instead of ``name``/``param``."""
     rng = np.random.default_rng(2000 + seed)
     goals = [ARM.features(q) for q in rng.uniform([-1.0, 0.6], [1.5, 2.2], size=(targets, 2))]
     x = X0.copy()
-    est = None if name == "oracle" else make_estimator(name, param, sigma, crude_guess(x))
+    if make is not None:
+        est = make(sigma, crude_guess(x))
+    else:
+        est = None if name == "oracle" else make_estimator(name, param, sigma, crude_guess(x))
     y = ARM.features(x) + sigma * rng.standard_normal(2)
     if est is not None:
-        est.observe(np.zeros(2), y)
+        _observe(est, np.zeros(2), y, x)
     total, failed = 0, 0
     for goal in goals:
         k = 0
         while k < cap and np.linalg.norm(ARM.features(x) - goal) >= tol:
             k += 1
-            A = ARM.jacobian(x) if est is None else est.jacobian
+            A = ARM.jacobian(x) if est is None else est.jacobian_at(x)
             u = motor_action(A, y, goal, gain=gain, limit=limit, damping=1.0)
             x_new = np.clip(x + u, ARM.lower, ARM.upper)
             u, x = x_new - x, x_new
             y = ARM.features(x) + sigma * rng.standard_normal(2)
             if est is not None:
-                est.observe(u, y)
+                _observe(est, u, y, x)
         total += k
         failed += k == cap
     return total, failed

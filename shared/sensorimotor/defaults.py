@@ -61,7 +61,7 @@ ESTIMATOR = {
 #: ``P0`` and ``process_noise`` of the Kalman method too).
 METHODS = {
     "broyden": {"gain": 0.3},
-    "gradient": {"rate": 100.0},
+    "gradient": {"rate": 0.5},
     "kalman": {
         "order": 1,
         "inflate_after": 3,
@@ -69,6 +69,6 @@ METHODS = {
         "feature_process_noise": 0.0,
     },
     "distributed": {"grid": 3, "rate": 0.5},
-    "combined": {"grid": 3, "rate": 0.5, "instant_gain": 0.3},
+    "combined": {"grid": 3, "rate": 0.5, "instant_weight": 1.0},
     "parametric": {"solver": "lstsq", "rate": 1.0, "window": 50},
 }

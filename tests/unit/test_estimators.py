@@ -50,7 +50,7 @@ def make_all(m, n):
     centres = grid_centres(-np.ones(n), np.ones(n), 3)
     return {
         "broyden": Broyden(m, n, gain=0.5),
-        "gradient": GradientDescent(m, n, rate=20.0),
+        "gradient": GradientDescent(m, n, rate=1.0),
         "kalman": KalmanBroyden(m, n, process_noise=1e-8, measurement_noise=1e-8, P0=100.0),
         "kalman_diff": KalmanBroyden(
             m, n, process_noise=1e-8, measurement_noise=1e-8, P0=100.0, filter_features=False
@@ -158,7 +158,7 @@ def test_second_order_kalman_learns_the_hessian_of_a_quadratic_map():
     # A random walk with no process noise cannot follow the moving Jacobian.
     assert rel_error(first.jacobian, Quadratic().jacobian(x)) > 0.1
     with pytest.raises(ValueError, match="order: the second-order model needs filter_features"):
-        KalmanBroyden(2, 2, order=2, filter_features=False)
+        KalmanBroyden(2, 2, order=2, filter_features=False, **KB)
 
 
 def test_kalman_with_rI_is_broyden_with_the_adaptive_gain():
@@ -458,14 +458,18 @@ def test_parametric_finite_difference_jacobian_matches_the_analytic_one():
     np.testing.assert_allclose(est.jacobian_at(x), [[2.8, 0.0], [0.0, 3 * np.cos(0.4)]], rtol=1e-6)
 
 
+#: A declared noise and prior for the filters whose values do not matter to a test.
+KB = {"measurement_noise": 1e-4, "P0": 1.0}
+
+
 def every_estimator():
     reg = ultrasound_regressor()
     return [
         Broyden(2, 3),
         GradientDescent(2, 3),
-        KalmanBroyden(2, 3),
-        KalmanBroyden(2, 3, filter_features=False),
-        KalmanBroydenReference(2, 3),
+        KalmanBroyden(2, 3, **KB),
+        KalmanBroyden(2, 3, filter_features=False, **KB),
+        KalmanBroydenReference(2, 3, **KB),
         Distributed(random_centres(-np.ones(3), np.ones(3), 8), 2),
         Parametric(reg, np.ones(reg.p)),
     ]
@@ -535,26 +539,43 @@ def test_broyden_skips_tiny_motions_and_carries_them_into_the_next():
         (lambda: Broyden(2, 3, gain=1.5), "gain: expected 0 < gain <= 1"),
         (lambda: Broyden(2, 3, A0=np.ones((3, 2))), r"A0: expected shape \(2, 3\)"),
         (lambda: GradientDescent(2, 3, rate=-1.0), "rate: expected a number > 0"),
-        (lambda: KalmanBroyden(2, 3, process_noise=-1.0), "process_noise: expected a number >= 0"),
+        (lambda: GradientDescent(2, 3, rate=2.0), "rate: expected 0 < rate < 2"),
+        (lambda: KalmanBroyden(2, 3), "measurement_noise: declare each feature's noise"),
+        (lambda: KalmanBroyden(2, 3, measurement_noise=1.0), "P0: A0 is zero"),
         (
-            lambda: KalmanBroyden(2, 3, measurement_noise=[1.0]),
+            lambda: KalmanBroyden(2, 3, process_noise=-1.0, **KB),
+            "process_noise: expected a number >= 0",
+        ),
+        (
+            lambda: KalmanBroyden(2, 3, measurement_noise=[1.0], P0=1.0),
             r"measurement_noise: expected shape \(2,\)",
         ),
         (
-            lambda: KalmanBroyden(2, 3, measurement_noise=0.0),
+            lambda: KalmanBroyden(2, 3, measurement_noise=0.0, P0=1.0),
             "measurement_noise: variances must be > 0",
         ),
-        (lambda: KalmanBroyden(2, 3, P0=np.ones((2, 2))), r"P0: expected shape \(3, 3\)"),
         (
-            lambda: KalmanBroyden(2, 3, P0=[[1, 2, 0], [2, 1, 0], [0, 0, 1]]),
+            lambda: KalmanBroyden(2, 3, measurement_noise=1e-4, P0=np.ones((2, 2))),
+            r"P0: expected shape \(3, 3\)",
+        ),
+        (
+            lambda: KalmanBroyden(
+                2, 3, measurement_noise=1e-4, P0=[[1, 2, 0], [2, 1, 0], [0, 0, 1]]
+            ),
             "P0: expected a positive semi-definite",
         ),
         (
-            lambda: KalmanBroyden(2, 3, gate_probability=1.5),
+            lambda: KalmanBroyden(2, 3, gate_probability=1.5, **KB),
             "gate_probability: expected a probability",
         ),
-        (lambda: KalmanBroyden(2, 3, inflate_after=-1), "inflate_after: expected an integer >= 0"),
-        (lambda: KalmanBroyden(2, 3, max_variance=-1.0), "max_variance: expected a number >= 0"),
+        (
+            lambda: KalmanBroyden(2, 3, inflate_after=-1, **KB),
+            "inflate_after: expected an integer >= 0",
+        ),
+        (
+            lambda: KalmanBroyden(2, 3, max_variance=-1.0, **KB),
+            "max_variance: expected a number >= 0",
+        ),
         (lambda: Distributed(np.ones(3), 2), r"centres: expected shape \(k, k\)"),
         (lambda: Distributed(np.eye(2), 2, solver="newton"), "solver: expected one of"),
         (lambda: Distributed(np.eye(2), 2, sigma=0.0), "sigma: expected a number > 0"),
@@ -593,7 +614,7 @@ def test_bad_constructor_arguments(make, match):
     ],
 )
 def test_bad_observations(call, match):
-    est = KalmanBroyden(2, 3)
+    est = KalmanBroyden(2, 3, **KB)
     with pytest.raises(ValueError, match=match):
         call(est)
     assert est.counters["recorded"] == 0
@@ -630,13 +651,34 @@ def test_absurd_but_finite_inputs_never_leave_a_non_finite_estimate(est):
     assert c["recorded"] + c["updates"] + c["skipped"] + c["rejected"] == 51  # every call counted
 
 
-def test_diverging_gradient_descent_is_rejected_not_stored():
-    est = GradientDescent(1, 1, rate=1e6)  # γ‖u‖² = 1e6: violently unstable
+def test_gradient_descent_follows_the_scale_of_the_motions_and_never_overshoots():
+    """γ_t = rate / max(ū², uᵀu): the same relative step at every scale of u, and a
+    motion far larger than the typical one moves Â by at most Broyden's step."""
+    for scale in (1e-3, 1.0, 1e3):
+        est = GradientDescent(1, 1, rate=0.5)
+        est.observe([0.0], [0.0])
+        est.observe([scale], [2.0 * scale])  # first motion: ū² = uᵀu, Â = 0 + 0.5·2
+        assert est.jacobian[0, 0] == pytest.approx(1.0)
+        est.observe([scale], [4.0 * scale])  # δ/u = 2: Â ← 1 + 0.5 (2 − 1)
+        assert est.jacobian[0, 0] == pytest.approx(1.5)
+        est.observe([0.5 * scale], [5.0 * scale])  # uᵀu = ū²/4: a quarter of that step
+        assert est.jacobian[0, 0] == pytest.approx(1.5 + 0.125 * (2.0 - 1.5))
+        a = est.jacobian[0, 0]
+        est.observe([100.0 * scale], [5.0 * scale + 200.0 * scale])  # γ uᵀu capped at 0.5
+        assert est.jacobian[0, 0] == pytest.approx(a + 0.5 * (2.0 - a))
+
+
+def test_motions_far_below_the_typical_one_are_carried_not_learned_from():
+    """min_step=None: after convergence the law's steps shrink; noise over a tiny ‖u‖²
+    must not move Â.  Below 5% of the RMS motion a step is skipped, and carried."""
+    est = Broyden(1, 1, gain=1.0)
     est.observe([0.0], [0.0])
-    for _ in range(200):
-        est.observe([1.0], [1.0 + est.jacobian[0, 0]])
-    assert np.isfinite(est.jacobian).all()
-    assert est.counters["rejected"] > 0
+    est.observe([0.1], [0.2])
+    assert est.jacobian[0, 0] == pytest.approx(2.0)
+    up = est.observe([0.001], [0.2 + 0.05])  # noise 0.048 over u = 1e-3: Â would be 50
+    assert up.status == "skipped" and est.jacobian[0, 0] == pytest.approx(2.0)
+    est.observe([0.099], [0.2 + 0.2])  # the carried motion, 0.1 in all, is learned from
+    assert est.jacobian[0, 0] == pytest.approx(2.0)
 
 
 def test_a_gating_filter_needs_no_import_at_its_first_update():
@@ -648,7 +690,7 @@ def test_a_gating_filter_needs_no_import_at_its_first_update():
     script = (
         "import sys, numpy as np\n"
         "from sensorimotor.estimation import KalmanBroyden\n"
-        "kf = KalmanBroyden(2, 3, measurement_noise=1e-2)\n"
+        "kf = KalmanBroyden(2, 3, measurement_noise=1e-2, P0=1.0)\n"
         "built = 'scipy.stats' in sys.modules\n"
         "kf.observe(np.zeros(3), [0.0, 0.0])\n"
         "before = set(sys.modules)\n"
@@ -736,3 +778,38 @@ def test_the_neighbourhood_weighs_each_coordinate_by_its_own_length():
     assert d.winner([0.0, 0.4]) == 1 and plain.winner([0.06, 0.4]) == 1
     with pytest.raises(ValueError, match="scale: expected 2 lengths > 0"):
         Distributed([[0.0, 0.0]], 1, scale=[1.0, 0.0])
+
+
+@pytest.mark.parametrize("solver", ["lstsq", "gradient"])
+def test_combined_is_the_minimiser_or_gradient_step_of_h_equals_v_plus_w(solver):
+    """Hʷ = γ_V/2‖Âu − δ‖² + Σ_j hʲ/2 ‖Âu_j − δ_j‖²: its closed-form minimiser (lstsq, with
+    the ridge towards A0) or one curvature-normalised gradient step on it, by hand."""
+    from sensorimotor.estimation import Distributed
+
+    rng = np.random.default_rng(3)
+    A0 = np.array([[1.0, 0.0], [0.0, 1.0]])
+    kw = dict(sigma=0.5, A0=A0, solver=solver, forget=1.0, rate=0.5, instant_weight=2.0)
+    d = Distributed([[0.0, 0.0]], 2, combined=True, **kw)
+    x = np.zeros(2)
+    y = np.zeros(2)
+    d.observe(np.zeros(2), y, x=x)
+    A_true = np.array([[2.0, -1.0], [0.5, 3.0]])
+    M, B, uus = np.zeros((2, 2)), np.zeros((2, 2)), []
+    for _ in range(4):
+        u = 0.1 * rng.standard_normal(2)
+        y_new = y + A_true @ u + 0.01 * rng.standard_normal(2)
+        x, delta, y = x + u, y_new - y, y_new
+        A_before = d.units[0].copy()
+        d.observe(u, y, x=x)
+        h = np.exp(-((x - 0.5 * u) ** 2).sum() / (2 * 0.5**2))
+        M += h * np.outer(u, u)
+        B += h * np.outer(delta, u)
+        uus.append(u @ u)
+        MH = M + 2.0 * np.outer(u, u)
+        BH = B + 2.0 * np.outer(delta, u)
+        if solver == "lstsq":
+            rho = 0.01 * np.mean(uus)
+            want = np.linalg.solve(MH + rho * np.eye(2), (BH + rho * A0).T).T
+        else:
+            want = A_before - 0.5 / np.trace(MH) * (A_before @ MH - BH)
+        np.testing.assert_allclose(d.units[0], want, rtol=1e-10, atol=1e-12)

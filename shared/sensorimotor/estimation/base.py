@@ -72,11 +72,17 @@ class Estimator:
 
     Subclasses implement ``_update`` and list their learned arrays in ``_ARRAYS``; their
     constructor keyword arguments, returned by ``_config``, rebuild them in ``from_state``.
+
+    Every estimator also keeps an **excitation record**, E = Σ u uᵀ over the motions of
+    the observations it learned from (or carried), so that a caller can tell which
+    directions of x it has never seen at work: :meth:`excitation`.
     """
 
     kind: ClassVar[str] = "estimator"
     #: Attribute names of the arrays that ``state()`` saves and ``from_state()`` restores.
-    _ARRAYS: ClassVar[tuple[str, ...]] = ("_y_last", "_y_known", "_pending")
+    _ARRAYS: ClassVar[tuple[str, ...]] = ("_y_last", "_y_known", "_pending", "_excitation")
+    #: Arrays a snapshot from an older version may lack (they keep their initial value).
+    _OPTIONAL_ARRAYS: ClassVar[frozenset[str]] = frozenset({"_excitation"})
     #: Capabilities, declared so that callers need not know the class:
     #: whether observations need the configuration x;
     needs_x: ClassVar[bool] = False
@@ -97,6 +103,7 @@ class Estimator:
         self._y_known = np.zeros(self.m, dtype=bool)
         # Motion since each row's last consumed sample (kept across skipped updates).
         self._pending = np.zeros((self.m, self.n))
+        self._excitation = np.zeros((self.n, self.n))  # E = Σ u uᵀ
         self._counters = _Counters()
 
     # ----------------------------------------------------------------- interface
@@ -157,7 +164,31 @@ class Estimator:
                 return Update("recorded", r)
             r, y = r[known], y[known]
             noise = noise if noise is None else noise[known]
-        return self._update(u, y, r, x, noise)
+        upd = self._update(u, y, r, x, noise)
+        if upd.status in ("updated", "skipped"):
+            # learned from, or carried into the next: the motion was seen at work
+            with np.errstate(over="ignore", invalid="ignore"):
+                E = self._excitation + np.outer(u, u)
+            if np.isfinite(E).all():
+                self._excitation = E
+        return upd
+
+    def excitation(self) -> np.ndarray:
+        """Per coordinate j, the motion seen along x_j that the other coordinates' motions
+        do not explain: s_j = 1 / (E + εI)⁻¹_jj, in x's units squared (shape (n,)).
+
+        s_j is E_jj for motions along the axes alone, and ~0 for a coordinate never moved
+        or moved only in lockstep with others (whose separate effect is then unknown)."""
+        E = self._excitation
+        trace = float(np.trace(E))
+        if not trace > 0.0:
+            return np.zeros(self.n)
+        eps = 1e-12 * trace
+        try:
+            inv = np.linalg.inv(E + eps * np.eye(self.n))
+        except np.linalg.LinAlgError:
+            return np.zeros(self.n)
+        return 1.0 / np.maximum(np.diag(inv), 1e-300)
 
     def forget(self, rows=None) -> None:
         """Forget the last sample of ``rows`` (all by default), keeping what was learned:
@@ -206,6 +237,8 @@ class Estimator:
         for name in cls._ARRAYS:
             key = name.lstrip("_")
             if key not in state["arrays"]:
+                if name in cls._OPTIONAL_ARRAYS:
+                    continue
                 raise ValueError(f"state.arrays.{key}: missing")
             current = getattr(est, name)
             value = arrays.decode(f"state.arrays.{key}", state["arrays"][key], current.shape)

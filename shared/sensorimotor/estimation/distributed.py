@@ -12,9 +12,18 @@ Bˡ = Σ_j hˡʲ δ_j u_jᵀ, so that Wˡ = γ/2 tr(Âˡ Mˡ Âˡᵀ) − γ tr(
 window of raw samples would not do: once it held only distant samples, a unit would be
 fitted to them (however small their weight) and forget its own region.
 
-At run time the unit nearest to x supplies Â.  With ``combined=True`` the winner also
-descends the instantaneous cost V = γ/2 ‖Â u − δ‖², so it minimises Hˡ = V + Wˡ.  Units
-far from the data receive weights hˡʲ ≈ 0 and keep what they learned: the network
+At run time the unit nearest to x supplies Â.  With ``combined=True`` the winner w
+minimises the paper's combined cost of the newest sample (u, δ) and its neighbourhood::
+
+    Hʷ = V + Wʷ,     V = γ_V/2 ‖Âʷ u − δ‖²
+    ∂Hʷ/∂Âʷ = γ_V (Âʷ u − δ) uᵀ + γ (Âʷ Mʷ − Bʷ)
+
+by the same solver as W: a gradient step normalised by the curvature bound
+γ_V uᵀu + γ tr Mʷ, or the closed form Âʷ = (γ Bʷ + γ_V δ uᵀ)(γ Mʷ + γ_V u uᵀ)⁻¹ (with the
+ridge).  V is not accumulated: it weighs the newest sample once more, by γ_V/γ
+(``instant_weight``) against everything the unit holds, so a fresh unit follows the
+newest motion as Broyden would and a well-informed one hardly moves for one noisy sample.
+Units far from the data receive weights hˡʲ ≈ 0 and keep what they learned: the network
 remembers regions visited long ago, which a single global estimate cannot.
 """
 
@@ -26,6 +35,7 @@ import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor.estimation.base import Estimator, Update, readonly
+from sensorimotor.estimation.instantaneous import RELATIVE_MIN_STEP
 
 SOLVERS = ("gradient", "lstsq")
 
@@ -106,10 +116,9 @@ class Distributed(Estimator):
     A0 : array_like, shape (m, n), optional
         Initial estimate of every unit.
     combined : bool
-        Also descend V on the winner (cost Hˡ = V + Wˡ), with a Broyden step of gain
-        ``instant_gain``.
-    instant_gain : float
-        Gain of that step, in (0, 1].
+        The winner minimises Hʷ = V + Wʷ instead of Wʷ (see the module's docstring).
+    instant_weight : float
+        γ_V/γ, the weight of V against W in H (1: the paper's H = V + W).
     solver : {"gradient", "lstsq"}
         A gradient step on Wˡ per sample, or its closed-form weighted least-squares
         minimiser with a ridge towards A0.
@@ -123,8 +132,9 @@ class Distributed(Estimator):
         Neighbourhood radius in units of σ; samples farther from a unit do not move it.
     placement_rate : float
         Online Kohonen rate moving the winning centre towards x (0 keeps centres fixed).
-    min_step : float
-        Smallest ‖u‖ that updates.
+    min_step : float, optional
+        Smallest ‖u‖ that updates; by default ``RELATIVE_MIN_STEP`` of the RMS motion
+        learned from (see :mod:`~sensorimotor.estimation.instantaneous`).
     """
 
     kind = "distributed"
@@ -139,13 +149,13 @@ class Distributed(Estimator):
         rate: float = 0.5,
         A0=None,
         combined: bool = False,
-        instant_gain: float = 0.3,
+        instant_weight: float = 1.0,
         solver: str = "gradient",
         forget: float = 0.999,
         ridge: float = 0.01,
         cutoff: float = 3.0,
         placement_rate: float = 0.0,
-        min_step: float = 1e-9,
+        min_step: float | None = None,
         scale=None,
     ):
         C = check.matrix("centres", centres, (None, None))
@@ -167,9 +177,7 @@ class Distributed(Estimator):
         self.sigma = check.scalar("sigma", sigma, strict=True)
         self.rate = check.scalar("rate", rate, strict=True)
         self.combined = bool(combined)
-        self.instant_gain = check.scalar("instant_gain", instant_gain, strict=True)
-        if self.instant_gain > 1.0:
-            raise ValueError(f"instant_gain: expected 0 < gain <= 1, got {self.instant_gain:g}")
+        self.instant_weight = check.scalar("instant_weight", instant_weight, strict=True)
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
         self.solver = solver
@@ -180,7 +188,7 @@ class Distributed(Estimator):
         self.ridge = check.scalar("ridge", ridge, strict=True)
         self.cutoff = check.scalar("cutoff", cutoff, strict=True)
         self.placement_rate = check.scalar("placement_rate", placement_rate)
-        self.min_step = check.scalar("min_step", min_step)
+        self.min_step = None if min_step is None else check.scalar("min_step", min_step)
         A0 = np.zeros((self.m, self.n)) if A0 is None else check.matrix("A0", A0, (self.m, self.n))
         self._A0 = A0.copy()
         self._units = np.repeat(A0[None], N, axis=0)
@@ -233,7 +241,12 @@ class Distributed(Estimator):
         u = U[0]
         self._x = x
         uu = float(u @ u)
-        if uu <= self.min_step * self.min_step:
+        floor = (
+            RELATIVE_MIN_STEP * RELATIVE_MIN_STEP * float(self._mean_uu)
+            if self.min_step is None
+            else self.min_step * self.min_step
+        )
+        if uu <= floor:
             self._consume(r, y, U, np.zeros(r.size, dtype=bool))
             self._counters.bump("skipped")
             return Update("skipped", r)
@@ -245,11 +258,9 @@ class Distributed(Estimator):
         saved = [a.copy() for a in (self._M, self._B, self._units, self._centres, self._mean_uu)]
         with np.errstate(over="ignore", invalid="ignore"):
             live = self._accumulate(x_mid, u, delta)
-            self._fit(live)
-            if self.combined:
-                # Descend V = γ/2‖Âu − δ‖² on the winner: Â ← Â + Γ (δ − Âu) uᵀ / uᵀu
-                A = self._units[win]
-                A += self.instant_gain * np.outer(delta - A @ u, u) / uu
+            if self.combined and win not in live:
+                live = np.append(live, win)
+            self._fit(live, win if self.combined else None, u, delta)
             if self.placement_rate > 0.0:
                 # Kohonen: x̄ʷ ← x̄ʷ + ε (x − x̄ʷ)
                 self._centres[win] += self.placement_rate * (x_mid - self._centres[win])
@@ -285,12 +296,22 @@ class Distributed(Estimator):
         )
         return live
 
-    def _fit(self, live: np.ndarray) -> None:
+    def _fit(self, live: np.ndarray, win: int | None, u: np.ndarray, delta: np.ndarray) -> None:
+        """Minimise Wˡ for every unit in ``live``, and Hʷ = V + Wʷ for ``win`` (if any).
+
+        The costs are quadratic in Âˡ with the statistics (Mˡ, Bˡ); H adds the newest
+        sample once more, weighted by γ_V/γ: (Mʷ + γ_V/γ u uᵀ, Bʷ + γ_V/γ δ uᵀ).
+        """
         if live.size == 0:
             return
         M, B, A = self._M[live], self._B[live], self._units[live]
+        if win is not None:
+            k = int(np.flatnonzero(live == win)[0])
+            M, B = M.copy(), B.copy()
+            M[k] += self.instant_weight * np.outer(u, u)
+            B[k] += self.instant_weight * np.outer(delta, u)
         if self.solver == "gradient":
-            # ∂Wˡ/∂Âˡ = Σ_j hˡʲ (Âˡ u_j − δ_j) u_jᵀ = Âˡ Mˡ − Bˡ
+            # ∂Wˡ/∂Âˡ = Σ_j hˡʲ (Âˡ u_j − δ_j) u_jᵀ = Âˡ Mˡ − Bˡ   (for H, M and B as above)
             grad = A @ M - B
             # The curvature of Wˡ is at most tr Mˡ: a normalised step converges for rate < 2.
             tr = np.trace(M, axis1=1, axis2=2)[:, None, None]
@@ -313,7 +334,7 @@ class Distributed(Estimator):
             "rate": self.rate,
             "A0": self._A0.tolist(),
             "combined": self.combined,
-            "instant_gain": self.instant_gain,
+            "instant_weight": self.instant_weight,
             "solver": self.solver,
             "forget": self.forgetting,
             "ridge": self.ridge,

@@ -1,6 +1,15 @@
 """Instantaneous estimators: each observation (u, δ) updates one global Â.
 
 δ = y_{t+1} − y_t is the change of the features produced by the motion u.
+
+**Scale-free defaults.**  Neither rule may depend on the units of x or y by default:
+
+- ``min_step=None`` (the default) skips a motion smaller than ``RELATIVE_MIN_STEP`` of
+  the RMS ū of the motions learned from so far (an exponential average of weight
+  ``STEP_AVERAGE``); its motion is carried into the next observation, as an absolute
+  ``min_step`` does.  After convergence the law's steps shrink geometrically, and noise
+  divided by a tiny ‖u‖² would otherwise drive Â.
+- Gradient descent's rate is relative to ū² (see :class:`GradientDescent`).
 """
 
 from __future__ import annotations
@@ -18,14 +27,28 @@ def _initial(name: str, A0, m: int, n: int) -> np.ndarray:
     return np.zeros((m, n)) if A0 is None else check.matrix(name, A0, (m, n)).copy()
 
 
+#: With ``min_step=None``, the smallest ‖u‖ learned from, as a fraction of ū.
+RELATIVE_MIN_STEP = 0.05
+#: Weight of the newest learned motion in ū² (an exponential average).
+STEP_AVERAGE = 0.1
+
+
 class _Secant(Estimator):
     """Shared by the estimators that learn one global Â from secants (u, δ)."""
 
-    def __init__(self, m: int, n: int, A0=None, min_step: float = 1e-9):
+    def __init__(self, m: int, n: int, A0=None, min_step: float | None = None):
         super().__init__(m, n)
         self._A0 = _initial("A0", A0, self.m, self.n)
         self._A = self._A0.copy()
-        self.min_step = check.scalar("min_step", min_step)
+        self.min_step = None if min_step is None else check.scalar("min_step", min_step)
+        # ū², the mean squared motion learned from (0 before the first).
+        self._uu_mean = np.zeros(())
+
+    def _floor(self) -> float:
+        """The smallest uᵀu learned from: min_step², or (RELATIVE_MIN_STEP ū)²."""
+        if self.min_step is not None:
+            return self.min_step * self.min_step
+        return RELATIVE_MIN_STEP * RELATIVE_MIN_STEP * float(self._uu_mean)
 
     @property
     def jacobian(self) -> np.ndarray:
@@ -47,7 +70,7 @@ class _Secant(Estimator):
         uu = np.einsum("ij,ij->i", U, U)
         # Innovation δ − Â u, per row.
         e = delta - np.einsum("ij,ij->i", self._A[r], U)
-        ok = uu > self.min_step * self.min_step
+        ok = uu > self._floor()
         with np.errstate(over="ignore", invalid="ignore"):
             step = self._gain_rows(np.where(ok, uu, 1.0))[:, None] * e[:, None] * U
             finite = np.isfinite(step).all() and np.isfinite(self._A[r] + step).all()
@@ -57,6 +80,10 @@ class _Secant(Estimator):
             if consume is not None:
                 self._consume(r, consume, U, True)
             return Update("rejected", r, innovation=e)
+        if ok.any():
+            # ū² ← ū² + w (mean uᵀu of the rows learned − ū²); the first motion sets it
+            w = STEP_AVERAGE if self._uu_mean > 0 else 1.0
+            self._uu_mean = self._uu_mean + w * (float(uu[ok].mean()) - self._uu_mean)
         if ok.all():
             self._A[r] += step
             used = True
@@ -76,7 +103,8 @@ class _Secant(Estimator):
     def _gain_rows(self, uu: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    _ARRAYS = (*Estimator._ARRAYS, "_A")
+    _ARRAYS = (*Estimator._ARRAYS, "_A", "_uu_mean")
+    _OPTIONAL_ARRAYS = Estimator._OPTIONAL_ARRAYS | {"_uu_mean"}
 
 
 class Broyden(_Secant):
@@ -95,13 +123,13 @@ class Broyden(_Secant):
         Γ in (0, 1].
     A0 : array_like, shape (m, n), optional
         Initial estimate (zeros by default).
-    min_step : float
-        Smallest ‖u‖ that updates.
+    min_step : float, optional
+        Smallest ‖u‖ that updates; by default ``RELATIVE_MIN_STEP`` of the RMS motion.
     """
 
     kind = "broyden"
 
-    def __init__(self, m: int, n: int, gain: float = 0.3, A0=None, min_step: float = 1e-9):
+    def __init__(self, m: int, n: int, gain: float = 0.3, A0=None, min_step: float | None = None):
         self.gain = check.scalar("gain", gain, strict=True)
         if self.gain > 1.0:
             raise ValueError(f"gain: expected 0 < gain <= 1, got {self.gain:g}")
@@ -126,28 +154,38 @@ class GradientDescent(_Secant):
 
         ∂V/∂Â = γ (Â u − δ) uᵀ,   so   Â ← Â − γ (Â u − δ) uᵀ
 
-    The step is not normalised by uᵀu, so γ has units of 1/‖u‖²: it converges for
-    0 < γ ‖u‖² < 2.  Use :class:`Broyden` for a scale-free rule.
+    γ has units of 1/‖u‖², and the step converges only for 0 < γ ‖u‖² < 2, so a fixed γ
+    is right for one problem's scale and diverges or crawls on another.  Here the rate is
+    dimensionless and γ follows the scale of the motions::
+
+        γ_t = rate / max(ū², uᵀu)
+
+    with ū² the mean squared motion learned from (see the module's docstring): a motion
+    of the typical size moves Â by ``rate`` of its innovation, smaller ones by less (the
+    gradient's own weighting, ∝ uᵀu), and none beyond Broyden's normalised step, so that
+    γ uᵀu ≤ rate < 2 always converges.
 
     Parameters
     ----------
     m, n : int
     rate : float
-        γ > 0.
+        In (0, 2).
     A0 : array_like, shape (m, n), optional
-    min_step : float
-        Smallest ‖u‖ that updates.
+    min_step : float, optional
+        Smallest ‖u‖ that updates; by default ``RELATIVE_MIN_STEP`` of the RMS motion.
     """
 
     kind = "gradient"
 
-    def __init__(self, m: int, n: int, rate: float = 100.0, A0=None, min_step: float = 1e-9):
+    def __init__(self, m: int, n: int, rate: float = 0.5, A0=None, min_step: float | None = None):
         self.rate = check.scalar("rate", rate, strict=True)
+        if self.rate >= 2.0:
+            raise ValueError(f"rate: expected 0 < rate < 2 (relative to ū²), got {self.rate:g}")
         super().__init__(m, n, A0, min_step)
 
     def _gain_rows(self, uu):
-        # γ, the same for every row
-        return np.full_like(uu, self.rate)
+        # γ_t = rate / max(ū², uᵀu), the same rule for every row
+        return self.rate / np.maximum(float(self._uu_mean), uu)
 
     def _config(self) -> dict[str, Any]:
         return {

@@ -81,6 +81,10 @@ def _as_list(C: np.ndarray):
     return C.tolist() if C.ndim else float(C)
 
 
+#: The default process noise, as a fraction of P0 (a random walk of 1% of the prior σ).
+PROCESS_FRACTION = 1e-4
+
+
 class KalmanBroyden(Estimator):
     """Kalman-filter variant of the Broyden update, with multi-sensor fusion.
 
@@ -88,14 +92,20 @@ class KalmanBroyden(Estimator):
     ----------
     m, n : int
         Number of features and of controls.
-    process_noise : float or array_like, shape (n, n)
-        Q_n, the random-walk covariance of one row of Â per update (a scalar q means qI).
+    process_noise : float or array_like, shape (n, n), optional
+        Q_n, the random-walk covariance of one row of Â per update (a scalar q means qI);
+        by default ``PROCESS_FRACTION`` × P0 (each entry wanders by 1% of its prior σ a
+        step).
     measurement_noise : float or array_like, shape (m,)
-        Variance of one feature measurement y: one for all, or one per feature.
+        Variance of one feature measurement y: one for all, or one per feature.  It must
+        be declared: no default is right for both pixels and newtons, and a wrong one
+        gates out good samples or trusts noise.
     A0 : array_like, shape (m, n), optional
         Initial estimate (zeros by default).
-    P0 : float or array_like, shape (n, n)
-        Initial covariance of one row of Â (a scalar p means pI).
+    P0 : float or array_like, shape (n, n), optional
+        Initial covariance of one row of Â (a scalar p means pI); by default the mean
+        square of A0's entries (each entry as uncertain as an entry is large).  From a
+        zero A0 there is no scale to take, and it must be declared.
     filter_features : bool
         Filter y together with Â (see the module notes); False uses differenced features.
     order : {1, 2}
@@ -128,10 +138,10 @@ class KalmanBroyden(Estimator):
         self,
         m: int,
         n: int,
-        process_noise=1e-6,
-        measurement_noise=1e-4,
+        process_noise=None,
+        measurement_noise=None,
         A0=None,
-        P0=1.0,
+        P0=None,
         filter_features: bool = True,
         feature_process_noise: float = 0.0,
         gate_probability: float = 0.9999,
@@ -144,10 +154,24 @@ class KalmanBroyden(Estimator):
         max_variance: float = 10.0,
     ):
         super().__init__(m, n)
-        self._Qn = check.covariance("process_noise", process_noise, self.n)
+        if measurement_noise is None:
+            raise ValueError(
+                "measurement_noise: declare each feature's noise variance, in its units "
+                "squared (e.g. 1.0 for σ = 1 px); the filter cannot guess it"
+            )
         self._R = check.variances("measurement_noise", measurement_noise, self.m)
-        self._P0n = check.covariance("P0", P0, self.n)
         self._A0 = _initial("A0", A0, self.m, self.n)
+        if P0 is None:
+            P0 = float(np.mean(self._A0 * self._A0))
+            if not P0 > 0.0:
+                raise ValueError(
+                    "P0: A0 is zero, so there is no scale for the prior variance of Â's "
+                    "entries; declare P0 (e.g. the square of a typical entry)"
+                )
+        self._P0n = check.covariance("P0", P0, self.n)
+        if process_noise is None:
+            process_noise = PROCESS_FRACTION * self._P0n
+        self._Qn = check.covariance("process_noise", process_noise, self.n)
         self.filter_features = bool(filter_features)
         self.feature_process_noise = check.scalar("feature_process_noise", feature_process_noise)
         self.gate_probability = check.scalar("gate_probability", gate_probability, strict=True)
