@@ -8,9 +8,17 @@ With e = sat(y − y*) and the estimate Â (m × n), the paper's three cases are
 
 and damped least squares (damping μ > 0) replaces ÂÂᵀ by ÂÂᵀ + μ²I, ÂᵀÂ by ÂᵀÂ + μ²I.
 Applied on the position interface x_{t+1} = x_t + u_t.
+
+Near a singular Â the inverse is huge along the weak direction: at cond(Â) = 1e9 the
+exact law asks for u ≈ 1e8 times the error.  :func:`action` therefore says how
+conditioned Â is (``near_singular`` beyond ``NEAR_SINGULAR``) and, given a ``bound``
+per coordinate, scales u down to it, keeping its direction (clipping each coordinate
+alone, as a position interface does, would turn it).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,10 +27,55 @@ from sensorimotor.maths import sat
 
 #: Smallest singular value, relative to the largest, below which Â counts as singular.
 SINGULAR_RCOND = 1e-10
+#: Condition number s_max/s_min beyond which Â counts as near-singular.
+NEAR_SINGULAR = 1e6
+
+
+@dataclass(frozen=True)
+class Action:
+    """A motor action and what was found computing it.
+
+    Attributes
+    ----------
+    u : ndarray, shape (n,)
+    condition : float
+        s_max / s_min of Â over its min(m, n) singular values (inf when rank-deficient).
+    near_singular : bool
+        ``condition > NEAR_SINGULAR``.
+    bounded : bool
+        Whether u was scaled down to the ``bound``.
+    """
+
+    u: np.ndarray
+    condition: float
+    near_singular: bool
+    bounded: bool
+
+
+def action(
+    A, y, y_star, gain: float, limit: float | None = None, damping: float = 0.0, bound=None
+) -> Action:
+    """:func:`motor_action`, with Â's conditioning, and u scaled (direction kept) so that
+    |u_j| ≤ bound_j when a ``bound`` (a number, or one per coordinate, > 0) is given."""
+    A = check.matrix("A", A, (None, None))
+    u = motor_action(A, y, y_star, gain, limit, damping)
+    s = np.linalg.svd(A, compute_uv=False)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+    bounded = False
+    if bound is not None:
+        b = np.broadcast_to(np.asarray(bound, dtype=float), u.shape)
+        if not (np.isfinite(b).all() and (b > 0).all()):
+            raise ValueError(f"bound: expected numbers > 0, one or {u.size}")
+        over = float(np.max(np.abs(u) / b))
+        if over > 1.0:
+            u, bounded = u / over, True
+    return Action(u, condition, condition > NEAR_SINGULAR, bounded)
 
 
 def motor_action(A, y, y_star, gain: float, limit: float | None = None, damping: float = 0.0):
-    """The motor command u = −λ Â⁺ sat(y − y*).
+    """The motor command u = −λ Â⁺ sat(y − y*) (see :func:`action` for its conditioning
+    and a bound).
 
     Parameters
     ----------

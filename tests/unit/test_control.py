@@ -99,3 +99,40 @@ def test_huge_matrix_with_damping_gives_a_finite_action_or_a_clear_error():
     assert np.isfinite(u).all()
     with pytest.raises(ValueError, match="A: matrix is singular"):
         motor_action(A, [1.0, 1.0], [0.0, 0.0], 1.0)
+
+
+def test_a_near_singular_jacobian_is_reported_and_the_bounded_action_keeps_its_direction():
+    from sensorimotor.control import NEAR_SINGULAR, action
+
+    A = np.diag([1.0, 1e-9])  # cond 1e9: the exact law asks for u_1 ≈ 1e9 × e_1
+    y, y_star = np.array([0.1, 0.1]), np.zeros(2)
+    free = action(A, y, y_star, gain=1.0)
+    assert free.condition == pytest.approx(1e9) and free.near_singular and not free.bounded
+    np.testing.assert_allclose(free.u, [-0.1, -1e8])
+    bound = np.array([0.5, 0.2])
+    act = action(A, y, y_star, gain=1.0, bound=bound)
+    assert act.bounded and np.max(np.abs(act.u) / bound) == pytest.approx(1.0)
+    np.testing.assert_allclose(act.u / np.linalg.norm(act.u), free.u / np.linalg.norm(free.u))
+    well = action(np.eye(2), y, y_star, gain=0.5, bound=bound)
+    assert well.condition == 1.0 and not well.near_singular and not well.bounded
+    np.testing.assert_array_equal(well.u, motor_action(np.eye(2), y, y_star, gain=0.5))
+    assert NEAR_SINGULAR < 1e9
+    with pytest.raises(ValueError, match="bound: expected numbers > 0"):
+        action(A, y, y_star, gain=1.0, bound=[1.0, 0.0])
+
+
+def test_the_servo_says_when_its_jacobian_is_near_singular():
+    from sensorimotor.logic.servo import Servo
+    from sensorimotor.messages import Features
+
+    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0)
+    names = servo.features
+    servo.on_features(Features("tracker", 0.0, 1, names, np.array([10.0, 10.0]), np.ones(2), ""))
+    servo.on_state([0.0, 0.0], [-1.0, -1.0], [1.0, 1.0])
+    servo.on_jacobian(servo.features, servo.task, np.diag([100.0, 1e-6]))
+    u, status = servo.action()
+    report = servo.report()
+    assert report["conditioning"]["near_singular"] and report["conditioning"]["bounded"]
+    assert "near-singular (condition number 1e+08)" in report["reason"]
+    assert np.max(np.abs(u)) == pytest.approx(2.0)  # the box's width, direction kept
+    assert report["counts"]["near_singular"] == 1 and status == "converging"

@@ -23,15 +23,21 @@ Status, as ``controller/state`` reports it:
   slice) and nothing brings them back.  Back at x_good with the feature still lost, it
   holds.
 - ``stale``: features or Jacobian older than ``stale_after``: u = 0.
-- ``exploring``: Â is rank-deficient (rank below min(m, n): the law cannot act on
-  every feature) and some of its columns are exactly zero, so nothing has been learned
-  of those coordinates (a model built from scratch, A0 = 0) and the law would never
-  move them.  An episode of exploration then probes every such column, one per action:
+- ``exploring``: some columns of Â are unknown, and the law would never move their
+  coordinates to learn them: the estimator says so (``unknown`` in its Jacobian: zero
+  in A0 and never excited since, as from scratch, A0 = 0, or a column no motion of the
+  law has touched), or Â is rank-deficient (rank below min(m, n)) with columns exactly
+  zero.  An episode of exploration then probes every such column, one per action:
   that coordinate alone steps by ``explore_fraction`` of its box width, inwards from
   the nearer bound: from A0 = 0, n orthogonal probes, back to back.  After
   ``explore_wait`` actions for the estimate to catch up, a column still zero is probed
   again with twice the step, ``explore_tries`` times at most; then it counts as truly
   zero.
+
+``conditioning`` reports Â's condition number at each action.  Beyond
+``control.NEAR_SINGULAR`` the status stays what it is and ``reason`` says so (counted
+in ``near_singular``); u is never longer than the workspace box in any coordinate, scaled
+as a whole so that its direction is kept.
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
@@ -54,7 +60,7 @@ import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor import defaults
-from sensorimotor.control import motor_action
+from sensorimotor.control import action
 from sensorimotor.maths import sat
 from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
@@ -137,6 +143,7 @@ class Servo:
         self.A: np.ndarray | None = None
         self.A_wall: float | None = None
         self.A_method: str | None = None
+        self._reported: list[int] = []  # columns the estimator says are unknown
         self.counts = dict.fromkeys(
             (
                 "commands",
@@ -144,6 +151,7 @@ class Servo:
                 "recovering",
                 "probes",
                 "explorations",
+                "near_singular",
                 "rejected_targets",
                 "rejected_jacobians",
                 "errors",
@@ -169,6 +177,7 @@ class Servo:
         self.e0_norm: float | None = None
         self.status, self.reason = "holding", "no features yet"
         self.last_u = np.zeros(self.n)
+        self.conditioning: dict[str, Any] | None = None  # of Â at the last action
         self.gain = self.limit = self.damping = None
         self.set_gains(gain=gain, limit=limit, damping=damping)
         self.stale_after = _positive("stale_after", stale_after)
@@ -251,8 +260,9 @@ class Servo:
             if lt.sensor == sensor:
                 self.latest[name] = Latest(None, lt.wall, lt.t, lt.state_seq, sensor, "sensor gone")
 
-    def on_jacobian(self, features, names, A, method=None) -> None:
-        """The estimator's Â (rows ``features`` × columns ``names``).  Rows that are
+    def on_jacobian(self, features, names, A, method=None, unknown=None) -> None:
+        """The estimator's Â (rows ``features`` × columns ``names``), and the columns it
+        knows nothing of (``unknown``, names; None: it does not say).  Rows that are
         another of the scene's feature sets switch the servo to it (the estimator follows
         what its sensors announce); anything else is refused."""
         A = np.asarray(A, dtype=float)
@@ -272,7 +282,12 @@ class Servo:
         if A.shape != (self.m, self.n) or not np.isfinite(A).all():
             self.counts["rejected_jacobians"] += 1
             raise ValueError(f"jacobian: expected {self.m}×{self.n} finite values")
+        stray = sorted(set(unknown or ()) - set(self.task))
+        if stray:
+            self.counts["rejected_jacobians"] += 1
+            raise ValueError(f"unknown: {stray} are not task coordinates {self.task}")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
+        self._reported = [self.task.index(nm) for nm in unknown or ()]
 
     def on_state(self, x, x_min=None, x_max=None) -> None:
         """The robot's pose (its ``x_target``) at the state the next action answers, and
@@ -333,7 +348,9 @@ class Servo:
         e = y - self.target
         if self.e0_norm is None:
             self.e0_norm = float(np.linalg.norm(e))
-        if self.explore_fraction > 0 and (self._exploring or self._rank_deficient()):
+        if self.explore_fraction > 0 and (
+            self._exploring or self._reported or self._rank_deficient()
+        ):
             # an episode, once begun, probes every unknown column (n probes from A0 = 0):
             # stopping at rank m left the beam's other columns at zero, and it diverged
             unknown = self._unknown_columns()
@@ -342,11 +359,29 @@ class Servo:
                 return self._explore(unknown)
         # ē = sat(e / s, limit) · s: the saturation in scaled units, direction kept
         e_bar = sat(e / self.scale, self.limit) * self.scale
+        # No action longer than the box in any coordinate, its direction kept: near a
+        # singular Â the law's u is huge, and clipping each coordinate would turn it.
+        width = None if self.bounds is None else self.bounds[1] - self.bounds[0]
         try:
-            u = motor_action(self.A, e_bar, np.zeros(self.m), self.gain, None, self.damping)
+            act = action(
+                self.A,
+                e_bar,
+                np.zeros(self.m),
+                self.gain,
+                None,
+                self.damping,
+                bound=None if width is None or not (width > 0).all() else width,
+            )
         except ValueError as exc:
             self.counts["errors"] += 1
             return self._hold(np.zeros(self.n), "holding", str(exc))
+        u = act.u
+        self.conditioning = {
+            "condition": act.condition,
+            "near_singular": act.near_singular,
+            "bounded": act.bounded,
+        }
+        self.counts["near_singular"] += act.near_singular
         if self.bounds is not None and self.x is not None:
             lo, hi = self.bounds
             for j in np.flatnonzero((self.x >= hi) & (u > 0)):
@@ -362,7 +397,15 @@ class Servo:
         if self._pinned(norm, done):
             return self._probe(at)
         self.status = "converged" if done else "converging"
-        self.reason = f"at a workspace bound that u pushes beyond (clipped): {at}" if at else None
+        reasons = []
+        if act.near_singular:
+            reasons.append(
+                f"Â is near-singular (condition number {act.condition:.3g})"
+                + ("; the action is scaled down to the box" if act.bounded else "")
+            )
+        if at:
+            reasons.append(f"at a workspace bound that u pushes beyond (clipped): {at}")
+        self.reason = "; ".join(reasons) or None
         self.counts["commands"] += 1
         self.last_u = u
         if self.x is not None:
@@ -426,18 +469,19 @@ class Servo:
         return int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) < min(self.m, self.n)
 
     def _unknown_columns(self) -> list[int]:
-        """Columns of Â that are exactly zero and not yet probed ``explore_tries`` times.
-        A column that was non-zero and is zero again (the estimator was reset) starts
-        afresh."""
-        zero = ~np.any(self.A != 0.0, axis=0)
-        self._known |= {int(j) for j in np.flatnonzero(~zero)}
-        for j in np.flatnonzero(zero):
+        """Columns of Â that are unknown (exactly zero, or the estimator says so) and not
+        yet probed ``explore_tries`` times.  A column that was known and is unknown again
+        (the estimator was reset) starts afresh."""
+        unknown = ~np.any(self.A != 0.0, axis=0)
+        unknown[self._reported] = True
+        self._known |= {int(j) for j in np.flatnonzero(~unknown)}
+        for j in np.flatnonzero(unknown):
             if int(j) in self._known:
                 self._known.discard(int(j))
                 self._explored.pop(int(j), None)
         return [
             int(j)
-            for j in np.flatnonzero(zero)
+            for j in np.flatnonzero(unknown)
             if self._explored.get(int(j), 0) < self.explore_tries
         ]
 
@@ -504,8 +548,10 @@ class Servo:
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
             "explored": {self.task[j]: k for j, k in self._explored.items()},
+            "unknown_columns": [self.task[j] for j in self._reported],
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),
+            "conditioning": self.conditioning,
             "jacobian_method": self.A_method,
             "jacobian_age": None if self.A_wall is None else now - self.A_wall,
             "inputs": {
