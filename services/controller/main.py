@@ -156,7 +156,9 @@ class ControllerService:
     def on_jacobian(self, sample) -> None:
         try:
             msg = decode("jacobian", sample.payload.to_bytes())
-            self.servo.on_jacobian(msg["features"], msg["names"], msg["jacobian"], msg["method"])
+            self.servo.on_jacobian(
+                msg["features"], msg["names"], msg["jacobian"], msg["method"], msg["unknown"]
+            )
         except ValueError as exc:
             self._reject("jacobian", exc)
 

@@ -213,6 +213,7 @@ class EstimatorService:
                 names=f.task,
                 jacobian=f.jacobian(),
                 updates=f.updates,
+                unknown=f.unknown_columns(),
             )
         )
         self._last_pub = time.monotonic()

@@ -148,6 +148,9 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "names": _names,  # column names (task coordinates)
         "jacobian": _array(None, None),
         "updates": _int,
+        # columns the estimator knows nothing of: zero in A0 and never excited since
+        # (absent: none); the controller explores them
+        "unknown": _optional(_names),
     },
 }
 
@@ -166,6 +169,9 @@ def _check_jacobian(fields: dict[str, Any]) -> None:
     shape = (len(fields["features"]), len(fields["names"]))
     if fields["jacobian"].shape != shape:
         raise MessageError(f"jacobian: expected shape {shape}, got {fields['jacobian'].shape}")
+    stray = sorted(set(fields["unknown"] or ()) - set(fields["names"]))
+    if stray:
+        raise MessageError(f"unknown: {stray} are not among the names {fields['names']}")
 
 
 def _check_robot_state(fields: dict[str, Any]) -> None:

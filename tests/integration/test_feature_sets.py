@@ -99,13 +99,44 @@ def test_up_converges_on_every_feature_set(request, args, index):
 
 def test_from_scratch_over_zenoh_the_controller_explores_then_converges(request):
     """The estimator starts from A0 = 0 (its setting, from the environment): the
-    controller says it explores, n = 2 orthogonal probes, then the loop converges.
-    (A reset to zeros in a running stack is not caught: the estimator's first update
-    learns from the robot's last small motions, and its columns are no longer exactly
-    zero; it needs the estimator to say which columns it knows.)"""
+    controller says it explores, n = 2 orthogonal probes, then the loop converges."""
     stack = LocalStack("scratch" + str(abs(hash(request.node.nodeid)) % 10**6))
     with _up(stack, "--scene", "planar", env={"SENSORIMOTOR_A0": "[[0, 0], [0, 0]]"}):
         st, est = _converged(stack, ["u1", "v1"], timeout=90)
         # n = 2 orthogonal probes (a second, doubled round where the bus lagged the estimate)
         assert set(st["explored"]) == {"q1", "q2"} and 2 <= st["counts"]["explorations"] <= 4
         assert np.all(np.abs(est["jacobian"]) > 0)  # every entry learned from nothing
+
+
+def test_a_reset_to_zeros_in_a_running_stack_explores_then_reaches_a_new_target(request):
+    """Converged with the default Kalman estimate, ``{"op": "reset", "A0": "zeros"}``:
+    the estimator says every column is unknown (in its Jacobian messages, and
+    ``unknown_columns`` in its state) until the controller's probes have excited each;
+    then the robot servos back to the features it started from, on the learned Â."""
+    import json
+
+    stack = LocalStack("rz" + str(abs(hash(request.node.nodeid)) % 10**6))
+    with _up(stack, "--scene", "planar"):
+        home = wait_for_features(stack)
+        _converged(stack, ["u1", "v1"], timeout=90)
+        ok, reply = stack.query("estimator/control", json.dumps({"op": "reset", "A0": "zeros"}))
+        assert ok and reply["A0"] == [[0.0, 0.0], [0.0, 0.0]] and reply["A0_source"] == "given"
+        stack.client.put(stack.key("controller/target"), json.dumps({"target": home}))
+        st, est = _converged(stack, ["u1", "v1"], timeout=90)
+        assert set(st["explored"]) == {"q1", "q2"} and st["counts"]["explorations"] >= 2
+        assert est["unknown_columns"] == [] and np.all(np.abs(est["jacobian"]) > 0)
+        np.testing.assert_allclose(st["target"], home)
+
+
+def wait_for_features(stack: LocalStack, timeout: float = 60.0) -> list[float]:
+    """The features the controller first sees (the robot at home)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            ok, st = stack.query("controller/state?format=json", timeout=3.0)
+        except NoReply:
+            ok = False
+        if ok and st["features"] is not None:
+            return st["features"]
+        time.sleep(0.1)
+    raise AssertionError(f"no features in {timeout} s")

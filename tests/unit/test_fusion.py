@@ -512,3 +512,63 @@ def test_a_full_rank_estimate_is_not_explored_and_a_dead_column_gives_up():
             A[:, j] = [1.0 + j, 3.0 - j]
     assert px == [0.02, 0.04] and s.report()["explored"]["px"] == 2
     assert st == "converging"
+
+
+def test_the_excitation_record_tells_a_coordinate_never_moved_alone():
+    """s_j = 1/(E⁻¹)_jj: motions along x₀ alone excite x₀ only; motions of x₁ and x₂ in
+    lockstep excite neither of them apart (their separate effects are unknown)."""
+    from sensorimotor.estimation import Broyden
+
+    est = Broyden(2, 3)
+    est.observe(np.zeros(3), np.zeros(2))
+    for k in range(4):
+        est.observe([0.1, 0.0, 0.0], [0.1 * (k + 1), 0.0])
+    s = est.excitation()
+    assert s[0] == pytest.approx(4 * 0.01) and s[1] < 1e-12 and s[2] < 1e-12
+    for _ in range(4):
+        est.observe([0.0, 0.2, 0.2], [0.4, 0.3])
+    s = est.excitation()
+    assert s[0] == pytest.approx(4 * 0.01) and s[1] < 1e-9 and s[2] < 1e-9
+    est.observe([0.0, 0.2, -0.2], [0.4, 0.3])  # now apart: both known
+    s = est.excitation()
+    assert s[1] > 0.01 and s[2] > 0.01
+    est.reset()
+    np.testing.assert_array_equal(est.excitation(), np.zeros(3))
+
+
+def test_from_a_given_a0_its_zero_columns_are_unknown_until_excited():
+    f = Fusion("beam", "kalman")
+    assert f.A0_source == "scene" and f.unknown_columns() == []  # the scene's zeros: known
+    out = f.reset("zeros")
+    assert out["A0_source"] == "given" and f.unknown_columns() == ["px", "py", "pz", "pitch"]
+    lo, hi = (np.asarray(b) for b in f.scene.priors.box)
+    x = (lo + hi) / 2
+    f.on_state(0.0, 1, x)
+    sigma = np.full(2, 0.01)
+    f.on_features(Features("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2]), sigma, ""))
+    x = x + np.array([0.02 * (hi[0] - lo[0]), 0.0, 0.0, 0.0])  # one probe along px
+    f.on_state(0.05, 2, x)
+    f.on_features(Features("cam", 0.05, 2, ["kappa", "theta"], np.array([-4.5, -0.2]), sigma, ""))
+    assert f.unknown_columns() == ["py", "pz", "pitch"]
+    assert f.report()["unknown_columns"] == ["py", "pz", "pitch"]
+
+
+def test_a_full_rank_estimate_with_columns_the_estimator_calls_unknown_is_explored():
+    """Persistent excitation: Â is full rank, but the estimator says pz was never
+    excited (zero in the A0 it was given): the servo probes pz alone, inwards, then acts."""
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s, _ = servo(target=[-6.0, -0.3], limit=None)
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    A = [[-100.0, 5.0, 0.0, 10.0], [1.0, 0.0, 0.0, -0.5]]
+    s.on_state(np.array([0.0, 0.0, 0.3, 0.0]), lo, hi)
+    s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
+    s.on_jacobian(names, task, A, unknown=["pz"])
+    u, st = s.action()
+    assert st == "exploring" and "probing pz" in s.reason
+    np.testing.assert_allclose(u, [0.0, 0.0, -0.02 * 1.0, 0.0])  # inwards from the upper
+    assert s.report()["unknown_columns"] == ["pz"]
+    A[0][2], A[1][2] = -10.0, 2.0
+    s.on_jacobian(names, task, A, unknown=[])  # the estimator has seen it, and learned
+    assert s.action()[1] == "converging"
+    with pytest.raises(ValueError, match=r"unknown: \['wrist'\] are not task coordinates"):
+        s.on_jacobian(names, task, A, unknown=["wrist"])

@@ -40,6 +40,9 @@ from sensorimotor.scenes import FeatureSet, scene_class
 
 #: Method names the service takes (see :mod:`sensorimotor.estimation.registry`).
 METHODS = tuple(estimation.METHODS)
+#: A column of Â is unknown while the motion seen along its coordinate is below this
+#: fraction of the coordinate's box width (a quarter of the controller's first probe).
+UNEXCITED_FRACTION = 0.005
 
 
 def _motion(x: np.ndarray, x_last: np.ndarray | None) -> np.ndarray:
@@ -168,6 +171,9 @@ class Fusion:
         self.feature_set = fs
         self.features = list(fs.names)
         self.m = len(self.features)
+        # The scene's own A0 states its zeros as knowledge (the ultrasound probe's
+        # elevation does not move the image); a given one's zero columns are unknowns.
+        self.A0_source = "scene" if A0 is None else "given"
         A0 = np.array(fs.A0 if A0 is None else A0, dtype=float)
         if A0.shape != (self.m, self.n):
             raise ValueError(f"A0: expected shape ({self.m}, {self.n}), got {A0.shape}")
@@ -407,6 +413,23 @@ class Fusion:
             y=ys,
         )
 
+    def unknown_columns(self) -> list[str]:
+        """Task coordinates whose column of Â is unknown: it started at zero in a given
+        A0 (from scratch, ``reset`` to ``"zeros"``; the scene's own A0 states its zeros
+        as knowledge) and the estimator has seen no motion along it that the others'
+        motions do not explain, by more than ``UNEXCITED_FRACTION`` of its box width.
+        The controller explores them (``logic.servo``)."""
+        if self.A0_source == "scene":
+            return []
+        lo, hi = (np.asarray(b, dtype=float) for b in self.scene.priors.box)
+        seen = np.sqrt(self.estimator.excitation())
+        blank = ~np.any(self.A0 != 0.0, axis=0)
+        return [
+            self.task[j]
+            for j in range(self.n)
+            if blank[j] and seen[j] < UNEXCITED_FRACTION * (hi[j] - lo[j])
+        ]
+
     def jacobian(self) -> np.ndarray:
         """Â in feature units, at the current configuration, shape (m, n)."""
         if self.x is not None and self.estimator.needs_x:
@@ -453,13 +476,21 @@ class Fusion:
                         f"({', '.join(self.features)} × {', '.join(self.task)})"
                     )
         self.estimator, self.A0 = self._build(self.method, A, self.params), A
+        if A0 is not None:
+            self.A0_source = "given"
         for s in self.sensors.values():
             s.x_last = None
         self.updates = 0
         self._y_latest[:] = np.nan
         self._x_whole = None
         self._event("reset", None, "requested")
-        return {"ok": True, "op": "reset", "method": self.method, "A0": self.A0.tolist()}
+        return {
+            "ok": True,
+            "op": "reset",
+            "method": self.method,
+            "A0": self.A0.tolist(),
+            "A0_source": self.A0_source,
+        }
 
     # ---------------------------------------------------------- snapshot/state
     def snapshot(self) -> dict[str, Any]:
@@ -518,6 +549,9 @@ class Fusion:
             "features": self.features,
             "names": self.task,
             "jacobian": self.jacobian().tolist(),
+            "A0": self.A0.tolist(),
+            "A0_source": self.A0_source,
+            "unknown_columns": self.unknown_columns(),
             "updates": self.updates,
             "counters": est.counters,
             "t": self.t,

@@ -95,7 +95,13 @@ class Loop:
             self.servo.on_features(fs)
         f = self.fusion
         A = sc.ground_truth_jacobian() if self.oracle else f.jacobian()
-        self.servo.on_jacobian(f.features, f.task, A, "oracle" if self.oracle else f.method)
+        self.servo.on_jacobian(
+            f.features,
+            f.task,
+            A,
+            "oracle" if self.oracle else f.method,
+            None if self.oracle else f.unknown_columns(),
+        )
         u, status = self.servo.action()
         self.errors.append(self.servo.error_norm())
         self.statuses.append(status)
