@@ -11,7 +11,10 @@
 - ``controller/target``: a put of ``{"target": [...]}`` (JSON or msgpack) sets y*; a
   query reads it, or sets it when it carries a payload (and answers errors);
 - ``controller/state`` (``?format=json``): target, features, error_norm, status, gains;
-- ``controller/control``: ``{"gain": .., "limit": .., "damping": ..}`` at run time;
+- ``controller/control``: ``{"gain": .., "limit": .., "damping": ..}`` at run time (op
+  ``gains``, the default); ``{"op": "explore", "poses": 6, "amplitude": 0.05, "step":
+  0.05, "seed": 0}`` tours the workspace for the estimator's exploration (``"cancel":
+  true`` ends a tour);
 - holds (commands zero) when features or the Jacobian are stale or a feature is lost;
   after ``recover_after`` states with a feature lost it goes back to the last pose where
   every feature was measured (status ``recovering``, see :mod:`sensorimotor.logic.servo`);
@@ -23,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import zenoh
@@ -32,7 +35,7 @@ from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.logic.servo import Servo
-from sensorimotor.messages import Features, decode, encode, parse_request
+from sensorimotor.messages import Features, check_request, decode, encode, parse_request
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -198,13 +201,30 @@ class ControllerService:
             return self.set_target(request)
         return {"target": self.servo.target.tolist(), "features": self.servo.features}
 
+    #: The ops of ``controller/control`` and the fields each takes.
+    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "gains": ("gain", "limit", "damping"),
+        "explore": ("poses", "amplitude", "step", "seed", "key_poses", "settle", "cancel"),
+    }
+
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
-        """``{"gain": .., "limit": .., "damping": ..}``: what is given changes, what is left
-        out stays; ``"limit": null`` turns the saturation off."""
-        unknown = sorted(set(request) - {"gain", "limit", "damping", "op"})
-        if unknown:
-            raise ValueError(f"{unknown[0]}: not a setting (expected gain, limit, damping)")
-        gains = self.servo.set_gains(**{k: v for k, v in request.items() if k != "op"})
+        """``{"gain": .., "limit": .., "damping": ..}`` (op ``gains``, the default): what is
+        given changes, what is left out stays; ``"limit": null`` turns the saturation off.
+        ``{"op": "explore", ...}`` begins a tour (:meth:`Servo.start_tour`), or ends one
+        with ``"cancel": true``."""
+        request = {"op": "gains", **request}
+        op = check_request(request, self.OPS)
+        fields = {k: v for k, v in request.items() if k != "op"}
+        if op == "explore":
+            if fields.pop("cancel", False) is True:
+                if fields:
+                    raise ValueError(f"{sorted(fields)[0]}: not a field of a cancel")
+                out = self.servo.cancel_tour()
+            else:
+                out = self.servo.start_tour(**fields)
+            log.info("explore: %s", out)
+            return out
+        gains = self.servo.set_gains(**fields)
         log.info("gains %s", gains)
         return {"ok": True, "gains": gains}
 

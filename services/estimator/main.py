@@ -8,7 +8,9 @@
 - publishes ``estimator/jacobian`` on every update (and a heartbeat while idle);
 - answers ``estimator/state`` (msgpack, ``?format=json``) and ``estimator/control``:
   ``{"op": "reset"}``, ``{"op": "switch", "method": "broyden", "params": {...}}``,
-  ``{"op": "save", "path": ...}``, ``{"op": "load", "path": ...}``;
+  ``{"op": "save", "path": ...}``, ``{"op": "load", "path": ...}``,
+  ``{"op": "explore", "action": "start" | "finish", "shape": [...]}`` (the distributed
+  units' exploration phase: keep samples, then place the units on the poses visited);
 - follows sensors through ``alive/*`` and ``sensors/<id>/info``;
 - saves a snapshot every ``snapshot_every`` s to ``snapshot`` and reloads it at start.
 """
@@ -232,6 +234,7 @@ class EstimatorService:
         "switch": ("method", "params"),
         "save": ("path",),
         "load": ("path",),
+        "explore": ("action", "shape"),
     }
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -246,6 +249,8 @@ class EstimatorService:
             if not isinstance(params, dict):
                 raise ValueError("params: expected a map of the method's parameters")
             out = self.fusion.switch(method, params)
+        elif op == "explore":
+            out = self.fusion.explore(request.get("action"), request.get("shape"))
         elif op in ("save", "load"):
             path = request.get("path") or self.settings.snapshot
             if not path or not isinstance(path, str):

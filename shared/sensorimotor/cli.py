@@ -431,6 +431,57 @@ def cmd_relocate(a) -> int:
     return 0 if ok else 1
 
 
+def cmd_explore(a) -> int:
+    """The paper's exploration phase: the estimator keeps samples, the controller tours
+    the workspace, then the estimator places its units on the poses visited."""
+    import json
+    import time
+
+    from sensorimotor.keys import Keys
+
+    k = Keys(a.robot)
+    tour = {"op": "explore", "poses": a.poses, "amplitude": a.amplitude, "step": a.step}
+    tour["seed"] = a.seed
+    with _client(a) as session:
+
+        def ask(key, body, what):
+            ok, out = _query(session, key, json.dumps(body).encode())
+            if not ok:
+                raise SystemExit(f"sensorimotor explore: {what}: {out.get('error', out)}")
+            return out
+
+        ask(k.estimator_control, {"op": "explore", "action": "start"}, "estimator")
+        out = ask(k.controller_control, tour, "controller")
+        print(f"touring {a.poses} key poses, {out['waypoints']} waypoints", flush=True)
+        deadline, last = time.monotonic() + a.timeout, None
+        while True:
+            ok, st = _query(session, k.controller_state)
+            where = st.get("tour") if ok else None
+            if ok and where is None:
+                break
+            if where and where != last:
+                print(
+                    f"  key pose {where['pose']}/{where['poses']}: {where['doing']} "
+                    f"(waypoint {where['waypoint']}/{where['waypoints']})",
+                    flush=True,
+                )
+                last = where
+            if time.monotonic() > deadline:
+                _query(
+                    session,
+                    k.controller_control,
+                    json.dumps({"op": "explore", "cancel": True}).encode(),
+                )
+                raise SystemExit(f"sensorimotor explore: the tour did not end in {a.timeout} s")
+            time.sleep(0.5)
+        body = {"op": "explore", "action": "finish"}
+        if a.shape:
+            body["shape"] = [int(v) for v in _floats("--shape", a.shape)]
+        placed = ask(k.estimator_control, body, "estimator")
+    print(json.dumps(placed))
+    return 0
+
+
 def compose_command() -> list[str]:
     """``docker compose`` (v2) when it works, else Debian's ``docker-compose`` (1.29)."""
     try:
@@ -509,6 +560,20 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--silent", action="store_true", help="a bump: do not announce it")
     _bus_arguments(rl)
     rl.set_defaults(func=cmd_relocate)
+
+    ex = sub.add_parser(
+        "explore", help="tour the workspace, then place the distributed estimator's units"
+    )
+    ex.add_argument("--poses", type=int, default=6, help="key poses to visit (default 6)")
+    ex.add_argument(
+        "--amplitude", type=float, default=0.05, help="probe, fraction of the box (0.05)"
+    )
+    ex.add_argument("--step", type=float, default=0.05, help="most motion per action (0.05)")
+    ex.add_argument("--seed", type=int, default=0, help="seed of the key poses")
+    ex.add_argument("--shape", help="the units' lattice, e.g. 6 or 3,3 (default: as now)")
+    ex.add_argument("--timeout", type=float, default=600.0, help="seconds for the tour")
+    _bus_arguments(ex)
+    ex.set_defaults(func=cmd_explore)
 
     sw = sub.add_parser("swap", help="docker compose: stop a sensor container, start another")
     sw.add_argument("old", help="service to stop, e.g. camera")

@@ -6,6 +6,7 @@ announces; the controller follows the estimator's rows."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -113,8 +114,6 @@ def test_a_reset_to_zeros_in_a_running_stack_explores_then_reaches_a_new_target(
     the estimator says every column is unknown (in its Jacobian messages, and
     ``unknown_columns`` in its state) until the controller's probes have excited each;
     then the robot servos back to the features it started from, on the learned Â."""
-    import json
-
     stack = LocalStack("rz" + str(abs(hash(request.node.nodeid)) % 10**6))
     with _up(stack, "--scene", "planar"):
         home = wait_for_features(stack)
@@ -140,3 +139,32 @@ def wait_for_features(stack: LocalStack, timeout: float = 60.0) -> list[float]:
             return st["features"]
         time.sleep(0.1)
     raise AssertionError(f"no features in {timeout} s")
+
+
+def test_sensorimotor_explore_tours_the_beam_and_places_the_distributed_units(request):
+    """``sensorimotor explore`` over Zenoh: the estimator keeps samples, the controller
+    tours 3 key poses (n orthogonal probes at each), then the units are placed on the
+    poses visited (a lattice of 3), and the loop servos again."""
+    stack = LocalStack("ex" + str(abs(hash(request.node.nodeid)) % 10**6))
+    with _up(stack, "--scene", "beam", "--method", "distributed"):
+        wait_for_features(stack)
+        out = subprocess.run(
+            [
+                *(sys.executable, "-m", "sensorimotor.cli", "explore", "--poses", "3"),
+                *("--shape", "3", "--robot", stack.robot, "--router", stack.endpoint),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "touring 3 key poses, 28 waypoints" in out.stdout
+        assert "key pose 3/3" in out.stdout  # progress shown
+        placed = json.loads(out.stdout.strip().splitlines()[-1])
+        assert placed["units"] == 3 and placed["samples"] > 24
+        ok, est = stack.query("estimator/state?format=json")
+        assert ok and len(est["units"]["centres"]) == 3
+        assert any(e["event"] == "placed" for e in est["events"])
+        ok, ctl = stack.query("controller/state?format=json")
+        assert ok and ctl["tour"] is None and ctl["counts"]["tours"] == 1
+        assert ctl["counts"]["tour_skipped"] == 0

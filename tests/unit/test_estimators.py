@@ -813,3 +813,15 @@ def test_combined_is_the_minimiser_or_gradient_step_of_h_equals_v_plus_w(solver)
         else:
             want = A_before - 0.5 / np.trace(MH) * (A_before @ MH - BH)
         np.testing.assert_allclose(d.units[0], want, rtol=1e-10, atol=1e-12)
+
+
+def test_a_robot_standing_still_teaches_nothing_and_carries_nothing():
+    """u = 0: what the features did meanwhile (a beam settling) was not the robot's
+    doing; the next secant starts from the newest y, not from before the stillness."""
+    for est in (Broyden(1, 1, gain=1.0), Distributed([[0.0]], 1, sigma=1.0, rate=1.0)):
+        est.observe([0.0], [0.0], x=[0.0])
+        est.observe([0.1], [0.3], x=[0.1])  # Â = 3
+        est.observe([0.0], [0.5], x=[0.1])  # settling: +0.2 with no motion
+        assert est.counters["skipped"] == 1
+        est.observe([0.1], [0.8], x=[0.2])  # δ = 0.3 from the settled 0.5: Â stays 3
+        np.testing.assert_allclose(est.jacobian_at([0.2]), [[3.0]], rtol=1e-9)

@@ -572,3 +572,103 @@ def test_a_full_rank_estimate_with_columns_the_estimator_calls_unknown_is_explor
     assert s.action()[1] == "converging"
     with pytest.raises(ValueError, match=r"unknown: \['wrist'\] are not task coordinates"):
         s.on_jacobian(names, task, A, unknown=["wrist"])
+
+
+def test_a_tour_visits_its_key_poses_and_probes_each_axis_within_the_box():
+    """An ideal position interface (x ← x + u): the tour goes to each key pose, makes
+    n orthogonal probes of amplitude × width there (out and back), never steps more than
+    step × width or leaves the box, stands still ``settle`` actions at each waypoint, and
+    ends where it began."""
+    names = ["kappa", "theta"]
+    s, clock = servo(target=[-6.0, -0.3], limit=None)
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    w = hi - lo
+    x = np.array([0.9, 0.0, 0.0, 0.0])
+    key = np.array([-0.5, 0.5, 0.2, 1.0])
+    s.on_state(x, lo, hi)
+    with pytest.raises(ValueError, match=r"poses: expected an integer in \[1, 100\]"):
+        s.start_tour(poses=0)
+    with pytest.raises(ValueError, match="amplitude: expected a number in"):
+        s.start_tour(amplitude=1.0)
+    with pytest.raises(ValueError, match="key_poses: expected poses inside the workspace box"):
+        s.start_tour(poses=2, key_poses=[[5.0, 0.0, 0.0, 0.0]])
+    out = s.start_tour(poses=2, amplitude=0.1, step=0.05, key_poses=[key], settle=2)
+    assert out["waypoints"] == 2 * (1 + 2 * 4) + 1
+    path, statuses = [x.copy()], []
+    for seq in range(1, 2000):
+        clock.now += 0.05
+        s.on_state(x, lo, hi)
+        s.on_features(reading("cam", 0.05 * seq, seq, names, np.array([-4.0, -0.2])))
+        u, st = s.action()
+        statuses.append(st)
+        if s.tour() is None:
+            break
+        assert np.all(np.abs(u) <= 0.05 * w + 1e-12)
+        x = x + u
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+        path.append(x.copy())
+    assert set(statuses[:-1]) == {"exploring"} and s.counts["tours"] == 1
+    np.testing.assert_allclose(path[-1], path[0], atol=1e-12)  # back where it began
+    P = np.array(path)
+    assert np.min(np.abs(P - key).max(axis=1)) < 1e-12  # the key pose visited
+    for p in (path[0], key):  # at each: every axis probed by ±0.1 w alone
+        for j in range(4):
+            probe = p.copy()
+            probe[j] = p[j] + (0.1 * w[j] if hi[j] - p[j] >= p[j] - lo[j] else -0.1 * w[j])
+            assert np.min(np.abs(P - probe).max(axis=1)) < 1e-12
+    # standing still at each of the 19 waypoints (settle = 2: two zero actions each)
+    steps = np.diff(P, axis=0)
+    assert np.sum(~np.any(steps != 0, axis=1)) == 2 * 19
+
+
+def test_placing_the_units_puts_them_on_the_poses_visited_and_fits_each_region():
+    """A map with two regions, y = A₁x left of 0 and A₂x right of it: an exploration
+    probing around x = −2 and x = +2 places a 2-unit lattice there, and each unit holds
+    its region's Jacobian (σ given small, so that neither blends the other's samples)."""
+    from sensorimotor.estimation import Distributed
+
+    A1, A2 = np.array([[1.0, 2.0]]), np.array([[-3.0, 0.5]])
+
+    def y_of(x):
+        return (A1 if x[0] < 0 else A2) @ x
+
+    d = Distributed([[0.0, 0.0]], 1, sigma=0.1, A0=[[0.0, 0.0]], ridge=1e-9)
+    with pytest.raises(ValueError, match="explore: no exploration under way"):
+        d.place()
+    d.begin_exploration()
+    with pytest.raises(ValueError, match="explore: the exploration kept no sample"):
+        d.place()
+    rng = np.random.default_rng(0)
+    mids = {-2.0: [], 2.0: []}
+    for centre in mids:
+        x = np.array([centre, 0.0])
+        d.forget()
+        d.observe(np.zeros(2), y_of(x), x=x)
+        for _ in range(20):
+            u = 0.05 * rng.standard_normal(2)
+            x = x + u
+            d.observe(u, y_of(x), x=x)
+            mids[centre].append(x - 0.5 * u)
+    assert d.exploring == 40
+    out = d.place(shape=2)
+    assert out["units"] == 2 and out["samples"] == 40 and d.exploring is None
+    C = d.centres[np.argsort(d.centres[:, 0])]
+    # each unit at the mean of the poses it won (Kohonen ending as k-means)
+    np.testing.assert_allclose(C, [np.mean(mids[-2.0], 0), np.mean(mids[2.0], 0)], atol=0.02)
+    np.testing.assert_allclose(d.jacobian_at([-2.0, 0.0]), A1, atol=1e-6)
+    np.testing.assert_allclose(d.jacobian_at([2.0, 0.0]), A2, atol=1e-6)
+    # a snapshot keeps the placed units
+    again = Distributed.from_state(d.state())
+    np.testing.assert_array_equal(again.centres, d.centres)
+    np.testing.assert_array_equal(again.units, d.units)
+
+
+def test_the_estimator_explores_only_with_units_to_place():
+    f = Fusion("beam", "kalman")
+    with pytest.raises(ValueError, match="op: explore places units; kalman has none"):
+        f.explore("start")
+    f = Fusion("beam", "distributed")
+    with pytest.raises(ValueError, match='action: expected "start" or "finish"'):
+        f.explore("begin")
+    assert f.explore("start") == {"ok": True, "op": "explore", "action": "start"}
+    assert f.report()["exploring"] == 0

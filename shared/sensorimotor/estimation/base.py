@@ -91,6 +91,8 @@ class Estimator:
     whole_vector: ClassVar[bool] = False
     #: whether :meth:`inflate` widens the uncertainty of rows (a changed sensor);
     can_inflate: ClassVar[bool] = False
+    #: whether it has units that an exploration places (``begin_exploration``/``place``).
+    can_place: ClassVar[bool] = False
 
     def __init__(self, m: int, n: int):
         self.m = check.dimension("m", m)

@@ -25,10 +25,18 @@ ridge).  V is not accumulated: it weighs the newest sample once more, by γ_V/γ
 newest motion as Broyden would and a well-informed one hardly moves for one noisy sample.
 Units far from the data receive weights hˡʲ ≈ 0 and keep what they learned: the network
 remembers regions visited long ago, which a single global estimate cannot.
+
+**Exploration and placement.**  The paper places the units "at key end-effector poses"
+after "local sensory observations" are collected.  :meth:`Distributed.begin_exploration`
+starts keeping every sample (x̄_j, u_j, δ_j) as well as learning from it;
+:meth:`Distributed.place` then moves the units onto the poses actually visited, by
+Kohonen's map over the samples' midpoints (in scaled coordinates), and refits every unit
+from the kept samples with its new neighbourhood.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -61,12 +69,16 @@ def random_centres(lower, upper, count: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(lower, upper, size=(count, lower.size))
 
 
-def kohonen_centres(samples, shape, epochs: int = 20, seed: int = 0) -> np.ndarray:
+def kohonen_centres(
+    samples, shape, epochs: int = 20, seed: int = 0, final_width: float = 0.5
+) -> np.ndarray:
     """Place centres by Kohonen's self-organising map over ``samples`` (k, n).
 
     The units form a lattice of ``shape`` (e.g. (5, 5)); for each sample the winner c and
     its lattice neighbours move towards it, ``x̄ˡ ← x̄ˡ + ε g(l, c) (x − x̄ˡ)``, with the
-    rate ε and the lattice neighbourhood g shrinking over the epochs.
+    rate ε and the lattice neighbourhood g shrinking over the epochs, to a width of
+    ``final_width`` lattice steps (a small one ends as k-means: each centre at the mean
+    of the samples it wins, not pulled along the lattice towards its neighbours').
 
     Returns
     -------
@@ -86,7 +98,7 @@ def kohonen_centres(samples, shape, epochs: int = 20, seed: int = 0) -> np.ndarr
         for x in X[rng.permutation(X.shape[0])]:
             frac = t / steps
             eps = 0.5 * (0.02 / 0.5) ** frac
-            width = width0 * (0.5 / width0) ** frac
+            width = width0 * (final_width / width0) ** frac
             c = np.argmin(((C - x) ** 2).sum(1))
             g = np.exp(-((lattice - lattice[c]) ** 2).sum(1) / (2 * width * width))
             # x̄ˡ ← x̄ˡ + ε g(l, c) (x − x̄ˡ)
@@ -140,6 +152,9 @@ class Distributed(Estimator):
     kind = "distributed"
     needs_x = True
     whole_vector = True
+    can_place = True
+    #: Most samples an exploration keeps (the oldest go first beyond it).
+    EXPLORE_CAPACITY = 20_000
 
     def __init__(
         self,
@@ -167,6 +182,8 @@ class Distributed(Estimator):
         self._centres0 = C.copy()
         self._centres = C.copy()
         N = C.shape[0]
+        self._sigma_given = sigma is not None
+        self._explored: deque | None = None  # samples kept while exploring
         if sigma is None:
             if N > 1:
                 d2 = (((C[:, None] - C[None]) / w) ** 2).sum(-1)
@@ -230,6 +247,76 @@ class Distributed(Estimator):
     def jacobian_at(self, x) -> np.ndarray:
         return readonly(self._units[self.winner(x)])
 
+    # ------------------------------------------------------------- exploration
+    @property
+    def exploring(self) -> int | None:
+        """Samples kept by the exploration under way, or None when there is none."""
+        return None if self._explored is None else len(self._explored)
+
+    def begin_exploration(self) -> None:
+        """Keep every sample from now on (and learn from it as ever), for :meth:`place`."""
+        self._explored = deque(maxlen=self.EXPLORE_CAPACITY)
+
+    def place(self, shape=None, epochs: int = 20, seed: int = 0) -> dict[str, Any]:
+        """End the exploration: units on the visited poses, refitted from its samples.
+
+        Kohonen's map (:func:`kohonen_centres`) over the samples' midpoints x̄_j, in units
+        of ``scale``, places a lattice of ``shape`` units (default: as many as now, as a
+        1-D lattice unless they are a full grid), ending as k-means; σ, unless it was
+        given, becomes half the median distance between nearest new centres.  Every
+        unit's statistics are rebuilt from the kept samples with its new neighbourhood,
+        and it is set to the
+        minimiser of its Wˡ, with the ridge towards the Â the network held at its new
+        centre.  ValueError when no exploration is under way or it kept no sample.
+        """
+        if self._explored is None:
+            raise ValueError("explore: no exploration under way (begin one first)")
+        if not self._explored:
+            raise ValueError("explore: the exploration kept no sample (did the robot move?)")
+        kept = list(self._explored)
+        X = np.array([k[0] for k in kept])
+        N = self._centres.shape[0]
+        if shape is None:
+            side = round(N ** (1.0 / self.n))
+            shape = (side,) * self.n if side**self.n == N else (N,)
+        shape = tuple(check.dimension("shape", int(v)) for v in np.atleast_1d(shape))
+        C = kohonen_centres(X / self._scale, shape, epochs=epochs, seed=seed, final_width=0.1)
+        C = C * self._scale
+        starts = np.array([self.jacobian_at(c) for c in C])
+        N = C.shape[0]
+        self._centres0, self._centres = C.copy(), C.copy()
+        if not self._sigma_given and N > 1:
+            # Half the spacing: a unit is fitted to its own pose's observations, which the
+            # probes excite in every direction, more than to its neighbours'.
+            d2 = (((C[:, None] - C[None]) / self._scale) ** 2).sum(-1)
+            np.fill_diagonal(d2, np.inf)
+            self.sigma = 0.5 * float(np.median(np.sqrt(d2.min(1))))
+        self._units = starts
+        self._M = np.zeros((N, self.n, self.n))
+        self._B = np.zeros((N, self.m, self.n))
+        self._mean_uu = np.array(float(np.mean([k[1] @ k[1] for k in kept])))
+        self._explored = None
+        reached = 0
+        with np.errstate(over="ignore", invalid="ignore"):
+            for x_mid, u, delta in kept:
+                reached += self._accumulate(x_mid, u, delta).size > 0
+            # each unit at the minimiser of its Wˡ over every kept sample, whatever the
+            # solver (one pass of gradient steps would leave it near its start):
+            # Âˡ = (Bˡ + ρ Sˡ)(Mˡ + ρI)⁻¹, with the ridge towards its start Sˡ
+            rho = self.ridge * float(self._mean_uu)
+            Mr = self._M + rho * np.eye(self.n)
+            Br = self._B + rho * starts
+            self._units = np.linalg.solve(Mr, Br.transpose(0, 2, 1)).transpose(0, 2, 1)
+        if not all(np.isfinite(a).all() for a in (self._M, self._B, self._units)):
+            raise ValueError("explore: the kept samples overflow the units' statistics")
+        return {
+            "units": N,
+            "shape": list(shape),
+            "samples": len(kept),
+            "reached": reached,
+            "sigma": self.sigma,
+        }
+
     def observe(self, u, y, x=None, rows=None, noise=None) -> Update:
         if rows is not None:
             raise ValueError("rows: Distributed learns from whole feature vectors; pass rows=None")
@@ -247,12 +334,17 @@ class Distributed(Estimator):
             else self.min_step * self.min_step
         )
         if uu <= floor:
-            self._consume(r, y, U, np.zeros(r.size, dtype=bool))
+            # Carried into the next motion; but no motion at all carries nothing: what
+            # changed while the robot stood still was not its doing (a beam settling
+            # after a sharp move), and the next secant starts from the newest y.
+            self._consume(r, y, U, np.full(r.size, uu == 0.0))
             self._counters.bump("skipped")
             return Update("skipped", r)
         self._consume(r, y, U, True)
         # The secant δ/u best approximates the Jacobian at the midpoint of the motion.
         x_mid = x - 0.5 * u
+        if self._explored is not None and np.isfinite(delta).all():
+            self._explored.append((x_mid.copy(), u.copy(), delta.copy()))
         win = self.winner(x_mid)
         e = delta - self._units[win] @ u
         saved = [a.copy() for a in (self._M, self._B, self._units, self._centres, self._mean_uu)]

@@ -89,10 +89,12 @@ class _Secant(Estimator):
             used = True
         else:
             # Too small a motion carries no information (and Broyden would divide by ~0):
-            # keep those rows' samples and add the motion to the next observation.
+            # keep those rows' samples and add the motion to the next observation.  No
+            # motion at all carries nothing: what changed while the robot stood still was
+            # not its doing (a beam settling), and the next secant starts from the newest y.
             self._counters.bump("skipped")
             self._A[r[ok]] += step[ok]
-            used = ok
+            used = ok | (uu == 0.0)
         if consume is not None:
             self._consume(r, consume, U, used)
         if used is True or ok.any():

@@ -492,6 +492,26 @@ class Fusion:
             "A0_source": self.A0_source,
         }
 
+    def explore(self, action: str, shape=None) -> dict[str, Any]:
+        """The paper's exploration phase for a method with units (distributed, combined):
+        ``"start"`` keeps every sample from now on; ``"finish"`` places the units on the
+        poses visited since, by Kohonen's map, and refits them from those samples
+        (``shape``: the units' lattice, default as now).  ValueError naming what is wrong
+        (another method, no exploration under way, nothing kept), and nothing changes."""
+        est = self.estimator
+        if not est.can_place:
+            placing = ", ".join(m for m, spec in estimation.METHODS.items() if spec.cls.can_place)
+            raise ValueError(f"op: explore places units; {self.method} has none (use {placing})")
+        if action == "start":
+            est.begin_exploration()
+            self._event("exploring", None, "keeping samples to place the units")
+            return {"ok": True, "op": "explore", "action": "start"}
+        if action == "finish":
+            placed = est.place(shape)
+            self._event("placed", None, f"{placed['units']} units on {placed['samples']} samples")
+            return {"ok": True, "op": "explore", "action": "finish", **placed}
+        raise ValueError(f'action: expected "start" or "finish", got {action!r}')
+
     # ---------------------------------------------------------- snapshot/state
     def snapshot(self) -> dict[str, Any]:
         """Everything a restarted service needs to carry on (msgpack-serialisable)."""
@@ -552,6 +572,7 @@ class Fusion:
             "A0": self.A0.tolist(),
             "A0_source": self.A0_source,
             "unknown_columns": self.unknown_columns(),
+            "exploring": getattr(est, "exploring", None),
             "updates": self.updates,
             "counters": est.counters,
             "t": self.t,

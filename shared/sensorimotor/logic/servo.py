@@ -39,6 +39,15 @@ Status, as ``controller/state`` reports it:
 in ``near_singular``); u is never longer than the workspace box in any coordinate, scaled
 as a whole so that its direction is kept.
 
+**A tour** (:meth:`Servo.start_tour`, the paper's exploration phase, for the estimator
+to place its units): the robot visits ``poses`` key poses, the first where it stands and
+the others drawn in the workspace box, and at each makes n orthogonal probes of
+``amplitude`` of the box's width, out and back, moving at most ``step`` of the box's width
+per action, with status ``exploring``; then it goes back to the first pose and the law
+resumes.  Features must be fresh (stale ones hold it, as ever); a lost one does not stop
+it (a pose may be out of view).  A waypoint it cannot reach in ``TOUR_PATIENCE`` actions
+(a joint limit short of the box) is skipped, and counted.
+
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
 beyond: the interface clips that part of u to nothing.  Pinned there, Â's column for
@@ -66,6 +75,10 @@ from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
 
 _D = defaults.CONTROLLER
+#: Actions without progress towards a tour's waypoint before it is skipped.
+TOUR_PATIENCE = 20
+#: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
+TOUR_LIMITS = {"poses": (1, 100), "amplitude": (1e-4, 0.25), "step": (1e-4, 0.5)}
 
 
 @dataclass
@@ -151,6 +164,9 @@ class Servo:
                 "recovering",
                 "probes",
                 "explorations",
+                "tour_steps",
+                "tour_skipped",
+                "tours",
                 "near_singular",
                 "rejected_targets",
                 "rejected_jacobians",
@@ -166,6 +182,7 @@ class Servo:
         self.explore_wait = check.count("explore_wait", explore_wait)
         self._explored: dict[int, int] = {}  # probes so far of each unknown column
         self._known: set[int] = set()  # columns seen non-zero
+        self._tour: dict[str, Any] | None = None  # a tour under way (start_tour)
         self._since_probe = 0  # actions since the last exploring probe
         self._exploring = False  # in an episode of exploration
         self._pinned_for, self._pinned_best = 0, np.inf
@@ -241,6 +258,146 @@ class Servo:
         for name, value in new.items():
             setattr(self, name, value)
         return self.gains()
+
+    def start_tour(
+        self,
+        poses: int = 6,
+        amplitude: float = 0.05,
+        step: float = 0.05,
+        seed: int = 0,
+        key_poses=None,
+        settle: int = 3,
+    ) -> dict[str, Any]:
+        """Begin a tour of ``poses`` key poses with ``amplitude``-wide probes (module notes);
+        ``key_poses`` (k × n, inside the box) are visited first, after the pose the robot
+        stands at, and drawn ones complete them to ``poses``.  At each waypoint the robot
+        stands still for ``settle`` actions, so that each probe starts from a settled
+        body (an elastic beam rings after a sharp move, and the estimator starts the
+        next secant from the features of a robot at rest).  ValueError naming a setting
+        out of :data:`TOUR_LIMITS`, or when the robot's pose and box are not known yet."""
+        for name, value in (("poses", poses), ("amplitude", amplitude), ("step", step)):
+            lo, hi = TOUR_LIMITS[name]
+            ok = isinstance(value, int) if name == "poses" else isinstance(value, int | float)
+            if isinstance(value, bool) or not ok or not lo <= value <= hi:
+                kind = "an integer" if name == "poses" else "a number"
+                raise ValueError(f"{name}: expected {kind} in [{lo:g}, {hi:g}], got {value!r}")
+        for name, value, top in (("seed", seed, 2**32), ("settle", settle, 100)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
+                raise ValueError(f"{name}: expected an integer in [0, {top}], got {value!r}")
+        if self.bounds is None or self.x is None:
+            raise ValueError("explore: the robot's pose and workspace box are not known yet")
+        lo, hi = self.bounds
+        w = hi - lo
+        rng = np.random.default_rng(seed)
+        margin = min(0.45, amplitude + 0.05) * w  # room for the probes
+        keys = [self.x.copy()]
+        if key_poses is not None:
+            try:
+                given = np.array(key_poses, dtype=float).reshape(-1, self.n)
+            except (TypeError, ValueError):
+                given = None
+            if given is None or not np.isfinite(given).all() or len(given) >= poses:
+                raise ValueError(
+                    f"key_poses: expected fewer than {poses} poses of {self.n} finite numbers"
+                )
+            if not ((given >= lo) & (given <= hi)).all():
+                raise ValueError("key_poses: expected poses inside the workspace box")
+            keys += list(given)
+        keys += [rng.uniform(lo + margin, hi - margin) for _ in range(poses - len(keys))]
+        waypoints: list[tuple[np.ndarray, int, str]] = []
+        for k, p in enumerate(keys):
+            waypoints.append((p, k, "moving"))
+            for j in range(self.n):
+                out = p.copy()
+                up = hi[j] - p[j] >= p[j] - lo[j]  # towards the farther bound
+                out[j] = np.clip(p[j] + (1.0 if up else -1.0) * amplitude * w[j], lo[j], hi[j])
+                waypoints += [(out, k, f"probing {self.task[j]}"), (p, k, "back")]
+        waypoints.append((keys[0], 0, "returning"))
+        self._tour = {
+            "waypoints": waypoints,
+            "index": 0,
+            "poses": poses,
+            "step": float(step),
+            "best": np.inf,
+            "stalled": 0,
+            "settle": settle,
+            "resting": 0,
+        }
+        return {"ok": True, "op": "explore", "poses": poses, "waypoints": len(waypoints)}
+
+    def cancel_tour(self) -> dict[str, Any]:
+        """End a tour where the robot stands (the law resumes)."""
+        was = self._tour is not None
+        self._tour = None
+        return {"ok": True, "op": "explore", "cancelled": was}
+
+    def tour(self) -> dict[str, Any] | None:
+        """Where a tour under way stands, or None."""
+        t = self._tour
+        if t is None:
+            return None
+        i = min(t["index"], len(t["waypoints"]) - 1)
+        _, k, what = t["waypoints"][i]
+        return {
+            "pose": k + 1,
+            "poses": t["poses"],
+            "waypoint": t["index"] + 1,
+            "waypoints": len(t["waypoints"]),
+            "doing": what,
+        }
+
+    def _tour_step(self):
+        """The next action of the tour: towards its waypoint, at most ``step`` of the
+        box's width in any coordinate (scaled as a whole); the next waypoint once there."""
+        t = self._tour
+        lo, hi = self.bounds
+        w = hi - lo
+        wps = t["waypoints"]
+        if t["resting"] > 0:
+            t["resting"] -= 1
+            self.status, self.reason = "exploring", "tour: standing still, for the body to settle"
+            self.counts["tour_steps"] += 1
+            self.last_u = np.zeros(self.n)
+            return self.last_u, self.status
+        while t["index"] < len(wps):
+            d = wps[t["index"]][0] - self.x
+            gap = float(np.max(np.abs(d) / np.where(w > 0, w, 1.0)))
+            if gap <= 1e-6:
+                t["index"] += 1
+                t["best"], t["stalled"] = np.inf, 0
+                if t["settle"]:
+                    t["resting"] = t["settle"] - 1
+                    self.status = "exploring"
+                    self.reason = "tour: standing still, for the body to settle"
+                    self.counts["tour_steps"] += 1
+                    self.last_u = np.zeros(self.n)
+                    return self.last_u, self.status
+                continue
+            if gap < 0.99 * t["best"]:
+                t["best"], t["stalled"] = gap, 0
+            else:
+                t["stalled"] += 1
+            if t["stalled"] < TOUR_PATIENCE:
+                break
+            self.counts["tour_skipped"] += 1  # unreachable (a joint limit short of the box)
+            t["index"] += 1
+            t["best"], t["stalled"] = np.inf, 0
+        else:
+            self._tour = None
+            self.counts["tours"] += 1
+            self.e0_norm = None  # the law resumes from here: its error is measured afresh
+            return self._hold(np.zeros(self.n), "holding", "tour done; the law resumes")
+        over = float(np.max(np.abs(d) / (t["step"] * np.where(w > 0, w, np.inf))))
+        u = d / max(1.0, over)
+        info = self.tour()
+        self.status = "exploring"
+        self.reason = (
+            f"tour: key pose {info['pose']} of {info['poses']}, {info['doing']} "
+            f"(waypoint {info['waypoint']} of {info['waypoints']})"
+        )
+        self.counts["tour_steps"] += 1
+        self.last_u = u
+        return u, self.status
 
     def gains(self) -> dict[str, Any]:
         return {"gain": self.gain, "limit": self.limit, "damping": self.damping}
@@ -336,6 +493,8 @@ class Servo:
             return self._hold(u, "holding", f"no measurement yet of {', '.join(missing)}")
         if old:
             return self._hold(u, "stale", f"features stale: {', '.join(old)}")
+        if self._tour is not None and self.bounds is not None and self.x is not None:
+            return self._tour_step()
         if lost:
             why = "; ".join(f"{n}: {self.latest[n].reason}" for n in lost)
             return self._lost(lost, why)
@@ -549,6 +708,7 @@ class Servo:
             "probe_after": self.probe_after,
             "explored": {self.task[j]: k for j, k in self._explored.items()},
             "unknown_columns": [self.task[j] for j in self._reported],
+            "tour": self.tour(),
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),
             "conditioning": self.conditioning,
