@@ -353,12 +353,10 @@ class Servo:
         lo, hi = self.bounds
         w = hi - lo
         wps = t["waypoints"]
+        settling = "tour: standing still, for the body to settle"
         if t["resting"] > 0:
             t["resting"] -= 1
-            self.status, self.reason = "exploring", "tour: standing still, for the body to settle"
-            self.counts["tour_steps"] += 1
-            self.last_u = np.zeros(self.n)
-            return self.last_u, self.status
+            return self._emit(np.zeros(self.n), "exploring", settling, "tour_steps")
         while t["index"] < len(wps):
             d = wps[t["index"]][0] - self.x
             gap = float(np.max(np.abs(d) / np.where(w > 0, w, 1.0)))
@@ -367,11 +365,7 @@ class Servo:
                 t["best"], t["stalled"] = np.inf, 0
                 if t["settle"]:
                     t["resting"] = t["settle"] - 1
-                    self.status = "exploring"
-                    self.reason = "tour: standing still, for the body to settle"
-                    self.counts["tour_steps"] += 1
-                    self.last_u = np.zeros(self.n)
-                    return self.last_u, self.status
+                    return self._emit(np.zeros(self.n), "exploring", settling, "tour_steps")
                 continue
             if gap < 0.99 * t["best"]:
                 t["best"], t["stalled"] = gap, 0
@@ -390,14 +384,11 @@ class Servo:
         over = float(np.max(np.abs(d) / (t["step"] * np.where(w > 0, w, np.inf))))
         u = d / max(1.0, over)
         info = self.tour()
-        self.status = "exploring"
-        self.reason = (
+        why = (
             f"tour: key pose {info['pose']} of {info['poses']}, {info['doing']} "
             f"(waypoint {info['waypoint']} of {info['waypoints']})"
         )
-        self.counts["tour_steps"] += 1
-        self.last_u = u
-        return u, self.status
+        return self._emit(u, "exploring", why, "tour_steps")
 
     def gains(self) -> dict[str, Any]:
         return {"gain": self.gain, "limit": self.limit, "damping": self.damping}
@@ -616,11 +607,8 @@ class Servo:
             j = self.task.index(name)
             u[j] = self.probe_fraction * (hi[j] - lo[j]) * (-1.0 if side == "upper" else 1.0)
         self._pinned_for, self._pinned_best = 0, np.inf
-        self.status = "converging"
-        self.reason = f"pinned at a workspace bound: probing inwards on {at}"
-        self.counts["probes"] += 1
-        self.last_u = u
-        return u, self.status
+        why = f"pinned at a workspace bound: probing inwards on {at}"
+        return self._emit(u, "converging", why, "probes")
 
     def _rank_deficient(self) -> bool:
         """Whether Â (scaled: rows in comparable units) has rank below min(m, n)."""
@@ -672,20 +660,18 @@ class Servo:
         if self.x is not None:
             self.x_good = self.x.copy()  # every feature was measured here: a probe that
             # takes one out of view (the inclusion out of its slice) comes back here
-        self.status = "exploring"
-        self.reason = (
-            f"probing {self.task[j]}: its column of Â is unknown (probe {r + 1} of "
-            f"{self.explore_tries})"
-        )
-        self.counts["explorations"] += 1
-        self.last_u = u
-        return u, self.status
+        why = f"probing {self.task[j]}: its column of Â is unknown (probe {r + 1} of "
+        return self._emit(u, "exploring", why + f"{self.explore_tries})", "explorations")
 
-    def _hold(self, u, status, reason):
+    def _emit(self, u, status: str, reason: str | None, counter: str):
+        """Act with u: the status and reason it is reported with, counted in ``counter``."""
         self.status, self.reason = status, reason
-        self.counts["holds"] += 1
+        self.counts[counter] += 1
         self.last_u = u
         return u, status
+
+    def _hold(self, u, status, reason):
+        return self._emit(u, status, reason, "holds")
 
     def report(self) -> dict[str, Any]:
         """The ``controller/state`` answer."""
