@@ -104,8 +104,8 @@ def test_from_scratch_over_zenoh_the_controller_explores_then_converges(request)
     stack = LocalStack("scratch" + str(abs(hash(request.node.nodeid)) % 10**6))
     with _up(stack, "--scene", "planar", env={"SENSORIMOTOR_A0": "[[0, 0], [0, 0]]"}):
         st, est = _converged(stack, ["u1", "v1"], timeout=90)
-        # n = 2 orthogonal probes (a second, doubled round where the bus lagged the estimate)
-        assert set(st["explored"]) == {"q1", "q2"} and 2 <= st["counts"]["explorations"] <= 4
+        # n = 2 orthogonal probes and back (a doubled round where the bus lagged the estimate)
+        assert set(st["explored"]) == {"q1", "q2"} and 4 <= st["counts"]["explorations"] <= 8
         assert np.all(np.abs(est["jacobian"]) > 0)  # every entry learned from nothing
 
 

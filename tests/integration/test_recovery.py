@@ -3,8 +3,10 @@ sensors, in one process (:class:`sensorimotor.logic.loop.Loop`: the same Fusion 
 services run)."""
 
 import numpy as np
+import pytest
 
 from sensorimotor.logic.loop import Loop
+from sensorimotor.sensors import SensorSpec
 
 
 def test_the_probe_pushed_out_of_the_image_slice_comes_back_and_reconverges():
@@ -69,24 +71,28 @@ def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
         assert loop.servo.counts["probes"] >= 1
 
 
-def test_from_scratch_the_robot_explores_then_reaches_its_target():
-    """A0 = 0: n orthogonal probes, then the law; no column of the true Jacobian above 5%
-    of its largest entry is left at zero.  (On the ultrasound scene a 2 mm probe of the
-    elevation learns 1 px of speckle as ∂μ/∂p_y and the probe then leaves the image
-    slice: not yet; and Broyden's first secant, at gain 0.3, is too weak on the beam.)"""
-    from sensorimotor.sensors import SensorSpec
-
-    for scene, sensors, n_probes in (
-        ("beam", ["camera"], 4),
-        ("planar", [("tracker", SensorSpec(), {"points": 1})], 2),
-        ("planar", [("tracker", SensorSpec(), {"points": 2})], 2),
-    ):
-        with Loop(scene, sensors, method="kalman") as loop:
-            loop.fusion.reset("zeros")
-            loop.run(150)
-            assert loop.servo.counts["explorations"] == n_probes, scene
-            assert loop.steps_to_converge(0) is not None, scene
-            if loop.fusion.features == list(loop.scene.feature_names):
-                T, A = loop.scene.ground_truth_jacobian(), loop.fusion.jacobian()
-                big = np.abs(T) > 0.05 * np.abs(T).max()
-                assert not np.any(big & (A == 0.0)), scene
+@pytest.mark.parametrize(
+    "scene, sensors, method, n",
+    [
+        ("beam", ["camera"], "kalman", 4),
+        ("beam", ["camera"], "broyden", 4),
+        ("planar", [("tracker", SensorSpec(), {"points": 1})], "kalman", 2),
+        ("planar", [("tracker", SensorSpec(), {"points": 2})], "kalman", 2),
+        ("ultrasound", ["camera", "force", "ultrasound"], "parametric", 6),
+    ],
+    ids=["beam-kalman", "beam-broyden", "planar-square", "planar-overdetermined", "ultrasound"],
+)
+def test_from_scratch_the_robot_explores_then_reaches_its_target(scene, sensors, method, n):
+    """A0 = 0: n orthogonal probes and back, then the law; no column of the true
+    Jacobian above 5% of its largest entry is left at zero.  The ultrasound probe needs
+    the paper's structure-based model: a global estimate learns speckle as ∂μ/∂p_y from
+    the 2 mm elevation probe, and the law then takes the inclusion out of the slice."""
+    with Loop(scene, sensors, method=method) as loop:
+        loop.fusion.reset("zeros")
+        loop.run(150)
+        assert loop.servo.counts["explorations"] == 2 * n, scene
+        assert loop.steps_to_converge(0) is not None, scene
+        T, A = loop.scene.ground_truth_jacobian(), loop.fusion.jacobian()
+        if loop.fusion.features == list(loop.scene.feature_names):
+            big = np.abs(T).max(axis=0) > 0.05 * np.abs(T).max()
+            assert not np.any(big & ~np.any(A != 0.0, axis=0)), scene

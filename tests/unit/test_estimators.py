@@ -422,11 +422,8 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
         [
             320.0,
             4000,
-            -500,
             30,
-            60,
-            0,
-            200,  # μ
+            200,  # μ: offset, p_x, p_z, r_y
             40.0,
             -800.0,  # φ = k (z_s − p_z)
             0.1,
@@ -443,9 +440,9 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
     np.testing.assert_allclose(est.parameters, pi_true, rtol=2e-3, atol=2e-3)
     x = np.array([0.0, 0.01, 0.04, 0.05, 0.0, -0.1])
     want = np.zeros((3, 6))
-    want[0] = pi_true[1:7]
+    want[0, [0, 2, 4]] = pi_true[1:4]
     want[1, 2] = -800.0
-    want[2, 3:] = pi_true[10:13]
+    want[2, 3:] = pi_true[7:10]
     np.testing.assert_allclose(est.jacobian_at(x), want, rtol=2e-3, atol=0.5)
 
 
@@ -580,10 +577,10 @@ def test_broyden_skips_tiny_motions_and_carries_them_into_the_next():
         (lambda: Distributed(np.eye(2), 2, solver="newton"), "solver: expected one of"),
         (lambda: Distributed(np.eye(2), 2, sigma=0.0), "sigma: expected a number > 0"),
         (lambda: Parametric(lambda x: np.eye(2), [1.0, 2.0]), "n: required"),
-        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(13,\)"),
+        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(10,\)"),
         (lambda: Parametric("unknown", np.ones(3)), "regressor: expected a spec naming one of"),
         (
-            lambda: Parametric(ultrasound_regressor(), np.ones(13), rate=2.0),
+            lambda: Parametric(ultrasound_regressor(), np.ones(10), rate=2.0),
             "rate: expected 0 < rate < 2",
         ),
     ],

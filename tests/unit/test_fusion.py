@@ -475,6 +475,9 @@ def test_from_a_zero_jacobian_the_servo_probes_each_column_inwards_once():
             continue
         assert st == "exploring" and np.count_nonzero(u) == 1  # one coordinate alone
         j = int(np.flatnonzero(u)[0])
+        if s.reason == "back from the probe":
+            assert (j, -u[j]) == probes[-1]  # straight back
+            continue
         probes.append((j, u[j]))
         assert lo[j] <= x[j] + u[j] <= hi[j]
         A[:, j] = [1.0, 0.5]  # learned
@@ -483,7 +486,7 @@ def test_from_a_zero_jacobian_the_servo_probes_each_column_inwards_once():
     np.testing.assert_allclose(
         [v for _, v in probes], [-0.02 * w if j == 0 else 0.02 * w for j, w in enumerate(widths)]
     )
-    assert s.counts["explorations"] == 4
+    assert s.counts["explorations"] == 8  # 4 probes, and back from each
     assert st == "converging"
 
 
@@ -499,13 +502,16 @@ def test_a_full_rank_estimate_is_not_explored_and_a_dead_column_gives_up():
     s.on_features(reading("cam", 0.0, 1, names, np.array([-4.0, -0.2])))
     A = np.zeros((2, 4))
     px = []
-    for _ in range(40):  # 4 probes, explore_wait actions, the doubled one, the wait again
+    for k in range(60):  # 4 probes and returns, a wait, the doubled one, the wait again
         clock.now += 0.05
+        s.on_features(reading("cam", 0.05 * k, k + 2, names, np.array([-4.0, -0.2])))
         s.on_jacobian(names, task, A)
         u, st = s.action()
         if st != "exploring":
             break
         j = int(np.flatnonzero(u)[0]) if np.any(u) else None
+        if s.reason == "back from the probe":
+            continue
         if j == 0:
             px.append(u[0])
         elif j is not None:
@@ -567,6 +573,9 @@ def test_a_full_rank_estimate_with_columns_the_estimator_calls_unknown_is_explor
     assert st == "exploring" and "probing pz" in s.reason
     np.testing.assert_allclose(u, [0.0, 0.0, -0.02 * 1.0, 0.0])  # inwards from the upper
     assert s.report()["unknown_columns"] == ["pz"]
+    u, st = s.action()
+    assert st == "exploring" and s.reason == "back from the probe"
+    np.testing.assert_allclose(u, [0.0, 0.0, 0.02, 0.0])
     A[0][2], A[1][2] = -10.0, 2.0
     s.on_jacobian(names, task, A, unknown=[])  # the estimator has seen it, and learned
     assert s.action()[1] == "converging"

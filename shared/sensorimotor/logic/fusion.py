@@ -174,6 +174,8 @@ class Fusion:
         # The scene's own A0 states its zeros as knowledge (the ultrasound probe's
         # elevation does not move the image); a given one's zero columns are unknowns.
         self.A0_source = "scene" if A0 is None else "given"
+        if isinstance(A0, str) and A0 == "zeros":
+            A0 = np.zeros((self.m, self.n))  # from scratch
         A0 = np.array(fs.A0 if A0 is None else A0, dtype=float)
         if A0.shape != (self.m, self.n):
             raise ValueError(f"A0: expected shape ({self.m}, {self.n}), got {A0.shape}")

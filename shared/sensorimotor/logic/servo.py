@@ -26,13 +26,15 @@ Status, as ``controller/state`` reports it:
 - ``exploring``: some columns of Â are unknown, and the law would never move their
   coordinates to learn them: the estimator says so (``unknown`` in its Jacobian: zero
   in A0 and never excited since, as from scratch, A0 = 0, or a column no motion of the
-  law has touched), or Â is rank-deficient (rank below min(m, n)) with columns exactly
-  zero.  An episode of exploration then probes every such column, one per action:
-  that coordinate alone steps by ``explore_fraction`` of its box width, inwards from
-  the nearer bound: from A0 = 0, n orthogonal probes, back to back.  After
-  ``explore_wait`` actions for the estimate to catch up, a column still zero is probed
-  again with twice the step, ``explore_tries`` times at most; then it counts as truly
-  zero.
+  law has touched), or, from an estimator that does not say, Â is rank-deficient (rank
+  below min(m, n)) with columns exactly zero.  An episode of exploration then probes
+  every such column: that coordinate alone steps by ``explore_fraction`` of its box
+  width, inwards from the nearer bound, and the next action steps back (the robot
+  explores where it stands, and a probe that took a feature out of view, the inclusion
+  out of its slice, is undone): from A0 = 0, n orthogonal probes, back to back.  After
+  ``explore_wait`` actions for the estimate to catch up, a column still unknown is
+  probed again with twice the step, ``explore_tries`` times at most; then it counts as
+  truly zero.
 
 ``conditioning`` reports Â's condition number at each action.  Beyond
 ``control.NEAR_SINGULAR`` the status stays what it is and ``reason`` says so (counted
@@ -156,7 +158,8 @@ class Servo:
         self.A: np.ndarray | None = None
         self.A_wall: float | None = None
         self.A_method: str | None = None
-        self._reported: list[int] = []  # columns the estimator says are unknown
+        # columns the estimator says are unknown (None: it does not say)
+        self._reported: list[int] | None = None
         self.counts = dict.fromkeys(
             (
                 "commands",
@@ -184,6 +187,7 @@ class Servo:
         self._known: set[int] = set()  # columns seen non-zero
         self._tour: dict[str, Any] | None = None  # a tour under way (start_tour)
         self._since_probe = 0  # actions since the last exploring probe
+        self._probe_back: np.ndarray | None = None  # the return from the last probe
         self._exploring = False  # in an episode of exploration
         self._pinned_for, self._pinned_best = 0, np.inf
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
@@ -435,7 +439,7 @@ class Servo:
             self.counts["rejected_jacobians"] += 1
             raise ValueError(f"unknown: {stray} are not task coordinates {self.task}")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
-        self._reported = [self.task.index(nm) for nm in unknown or ()]
+        self._reported = None if unknown is None else [self.task.index(nm) for nm in unknown]
 
     def on_state(self, x, x_min=None, x_max=None) -> None:
         """The robot's pose (its ``x_target``) at the state the next action answers, and
@@ -498,8 +502,15 @@ class Servo:
         e = y - self.target
         if self.e0_norm is None:
             self.e0_norm = float(np.linalg.norm(e))
+        if self._probe_back is not None:
+            # back from the last probe: the robot explores where it stands, and a probe
+            # that took a feature out of view (the inclusion out of its slice) undone
+            back, self._probe_back = self._probe_back, None
+            return self._emit(back, "exploring", "back from the probe", "explorations")
         if self.explore_fraction > 0 and (
-            self._exploring or self._reported or self._rank_deficient()
+            self._exploring
+            or bool(self._reported)
+            or (self._reported is None and self._rank_deficient())
         ):
             # an episode, once begun, probes every unknown column (n probes from A0 = 0):
             # stopping at rank m left the beam's other columns at zero, and it diverged
@@ -616,11 +627,16 @@ class Servo:
         return int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) < min(self.m, self.n)
 
     def _unknown_columns(self) -> list[int]:
-        """Columns of Â that are unknown (exactly zero, or the estimator says so) and not
-        yet probed ``explore_tries`` times.  A column that was known and is unknown again
-        (the estimator was reset) starts afresh."""
-        unknown = ~np.any(self.A != 0.0, axis=0)
-        unknown[self._reported] = True
+        """Columns of Â that are unknown and not yet probed ``explore_tries`` times: those
+        the estimator says are, or, when it does not say, those exactly zero.  (An
+        estimator that has seen a column at work and still holds it at zero knows it is
+        zero: the ultrasound model's structure gives μ no elevation term.)  A column that
+        was known and is unknown again (the estimator was reset) starts afresh."""
+        if self._reported is None:
+            unknown = ~np.any(self.A != 0.0, axis=0)
+        else:
+            unknown = np.zeros(self.n, dtype=bool)
+            unknown[self._reported] = True
         self._known |= {int(j) for j in np.flatnonzero(~unknown)}
         for j in np.flatnonzero(unknown):
             if int(j) in self._known:
@@ -658,8 +674,8 @@ class Servo:
         else:
             u[j] = step
         if self.x is not None:
-            self.x_good = self.x.copy()  # every feature was measured here: a probe that
-            # takes one out of view (the inclusion out of its slice) comes back here
+            self.x_good = self.x.copy()  # every feature was measured here
+        self._probe_back = -u
         why = f"probing {self.task[j]}: its column of Â is unknown (probe {r + 1} of "
         return self._emit(u, "exploring", why + f"{self.explore_tries})", "explorations")
 
@@ -693,7 +709,9 @@ class Servo:
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
             "explored": {self.task[j]: k for j, k in self._explored.items()},
-            "unknown_columns": [self.task[j] for j in self._reported],
+            "unknown_columns": None
+            if self._reported is None
+            else [self.task[j] for j in self._reported],
             "tour": self.tour(),
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),

@@ -129,11 +129,15 @@ class UltrasoundScene(Scene):
         position and small rotation, all in the tissue's frame (z along the outward
         surface normal):
 
-        - μ, the inclusion's image location: an affine image displacement in the pose;
+        - μ, the inclusion's image location: affine in the motions within the image plane
+          (p_x, p_z, r_y).  The others (the elevation p_y, the tilt r_x, the turn r_z) move
+          the slice, not the image: the inclusion leaves the ±3 mm slice long before
+          its lateral location changes (at second order), so the structure has no such
+          term, and a model built from scratch never learns one from speckle;
         - φ, the normal force: Hooke's law, φ = k (z_s − p_z) = π₀ + π₁ p_z;
         - ω, the probe's orientation to the surface: affine in the rotation (r_x, r_y, r_z).
         """
-        inputs = {"mu": range(6), "phi": [2], "omega": [3, 4, 5]}
+        inputs = {"mu": [0, 2, 4], "phi": [2], "omega": [3, 4, 5]}
         return AffineRegressor(6, [inputs[f] for f in fs.names], features=list(fs.names))
 
     @classmethod
