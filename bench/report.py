@@ -29,6 +29,11 @@ BENCHMARKS = {
         "python bench/estimators.py quality",
         "Jacobian error and closed-loop steps on the planar arm map, against noise",
     ),
+    "defaults": (
+        "python bench/defaults.py",
+        "the library's untuned defaults on a pixel-scale map, and the units' H = V + W "
+        "against W alone",
+    ),
     "sim": (
         "python bench/sim.py",
         "raw MuJoCo stepping against the sim service's loop; the lockstep round trip",
