@@ -129,6 +129,7 @@ class ControllerService:
         # (state seq, its sim time, since, mode)
         self._pending: tuple[int, float, float, str] | None = None
         self._acted_seq = -1
+        self._acted_rejected = self._pending_rejected = 0  # the sim's count at that state
         self._last_status = None
 
     def declare(self) -> None:
@@ -172,8 +173,13 @@ class ControllerService:
             return self._reject("state", exc)
         if msg.seq < self._acted_seq:
             self._acted_seq = -1  # the sim restarted
-        if msg.seq > self._acted_seq:
+        # A new state; or, in lockstep, the last one re-published after the sim rejected
+        # a command (it publishes no state for one): if the rejected one was ours, no
+        # state would ever come, so the controller acts on it again.
+        again = msg.seq == self._acted_seq and msg["rejected"] > self._acted_rejected
+        if msg.seq > self._acted_seq or again:
             self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"])
+            self._pending_rejected = msg["rejected"]
             try:
                 self.servo.on_state(msg["x_target"], msg["x_min"], msg["x_max"])
             except ValueError as exc:
@@ -247,7 +253,7 @@ class ControllerService:
             if time.monotonic() - since < wait:
                 return
         self._pending = None
-        self._acted_seq = seq
+        self._acted_seq, self._acted_rejected = seq, self._pending_rejected
         u, status = self.servo.action()
         self.seq += 1
         self._pub.put(encode("command", t=t, seq=self.seq, source="controller", u=u))

@@ -79,6 +79,7 @@ class Sim:
         self.source = "sim"
         self.seq = 0
         self.commands = 0
+        self.superseded = 0  # realtime: commands dropped for a later one in the same period
         self.rejected = 0
         self.holding = False
         self.watchdog_trips = 0
@@ -165,18 +166,20 @@ class Sim:
 
     # ---------------------------------------------------------- commands
     def apply(self, item) -> bool:
-        """Validate and apply one queued command; False (counted, logged) if rejected."""
+        """Validate and apply one queued command; False (counted, logged) if rejected:
+        malformed, not finite, or absurd (larger than the workspace box), and the robot
+        holds.  Whatever is wrong with it, the loop goes on."""
         _, sample = item
         try:
             msg = decode("command", sample.payload.to_bytes())
             u = msg["u"]
             if u.shape != (self.scene.n,):
                 raise MessageError(f"u: expected shape ({self.scene.n},), got {u.shape}")
-        except MessageError as exc:
+            report = self.scene.command(u)
+        except (ValueError, ArithmeticError, TypeError, RecursionError, MemoryError) as exc:
             self.rejected += 1
-            self._reject_log.warning("rejected command #%d: %s", self.rejected, exc)
+            self._reject_log.warning("rejected command #%d: %.200s", self.rejected, exc)
             return False
-        report = self.scene.command(u)
         self.last_clipped = report.clipped
         if any(report.clipped.values()):
             log.info("command clipped: %s", ", ".join(k for k, v in report.clipped.items() if v))
@@ -186,6 +189,14 @@ class Sim:
             log.info("commands resumed")
         self.holding = False
         return True
+
+    def step(self) -> None:
+        """One control period; an unstable one restarts the scene from home, said loudly."""
+        if not self.scene.step():
+            log.error(
+                "the physics went unstable (#%d): the scene restarted from home at t = 0",
+                self.scene.instabilities,
+            )
 
     # ----------------------------------------------------------- queries
     def serve_queries(self) -> None:
@@ -250,6 +261,8 @@ class Sim:
                 "rejected": self.rejected,
                 "holding": self.holding,
                 "watchdog_trips": self.watchdog_trips,
+                "superseded": self.superseded,
+                "instabilities": self.scene.instabilities,
                 "params": dict(self.scene.params),
             }
         raise MessageError(f"op: {op!r} has no handler")  # an op in OPS left unwritten
@@ -275,17 +288,26 @@ class Sim:
                     self.publish(new=False)
                 continue
             if self.apply(item):
-                self.scene.step()
-            # A rejected command still answers with a state (the robot held still), so
-            # the controller never waits on a step that will not come.
-            self.publish()
+                self.step()
+                self.publish()
+            # A rejected command publishes nothing (a flood of them would otherwise be
+            # a flood of states); the heartbeat re-publishes the last state every
+            # ``republish`` s, and the status op counts the rejections.
 
     def _realtime(self, stop) -> None:
         period = self.scene.control_period / self.settings.speed if self.settings.speed else 0.0
         deadline = time.monotonic()
         while not stop.is_set():
+            # At most one command per control period: the latest (it answers the newest
+            # state); the older ones are dropped and counted.  Applying each in turn let
+            # a burst of 100 move x_target by 32 × max_step in one period.
+            latest = None
             while not self._commands.empty():
-                self.apply(self._commands.get_nowait())
+                if latest is not None:
+                    self.superseded += 1
+                latest = self._commands.get_nowait()
+            if latest is not None:
+                self.apply(latest)
             if (
                 not self.holding
                 and time.monotonic() - self._last_command > self.settings.command_timeout
@@ -295,7 +317,7 @@ class Sim:
                 self.watchdog_trips += 1
                 self.scene.hold()
                 log.warning("no command for %.2f s: holding", self.settings.command_timeout)
-            self.scene.step()
+            self.step()
             self.publish()
             self.serve_queries()
             if not period:

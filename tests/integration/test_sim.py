@@ -106,19 +106,24 @@ def test_lockstep_command_advances_one_period_and_moves_x(beam):
             }
         ),
         msgpack.packb({"v": SCHEMA_VERSION, "kind": "command", "t": 0, "seq": 0, "source": "x"}),
+        encode("command", t=0.0, seq=0, source="x", u=np.array([1e307, 0.0, 0.0, 0.0])),
+        encode("command", t=0.0, seq=0, source="x", u=np.array([0.0, 0.0, 50.0, 0.0])),
     ],
-    ids=["garbage", "schema-version", "wrong-size", "nan", "missing-u"],
+    ids=["garbage", "schema-version", "wrong-size", "nan", "missing-u", "1e307", "absurd"],
 )
 def test_bad_commands_are_rejected_counted_and_the_robot_holds(beam, payload):
+    """Rejected, counted, no motion and, in lockstep, no state published for it (a flood
+    of them was a flood of states); the next good command steps as ever."""
     procs, log = beam
     s0 = log.last
     procs.client.put(procs.key("robot/command"), payload)
-    s1 = log.next_after(s0.seq)
-    assert s1["rejected"] == s0["rejected"] + 1
-    assert s1.t == s0.t  # no step was taken
-    np.testing.assert_array_equal(s1["x_target"], s0["x_target"])
+    wait_for(lambda: status(procs)["rejected"] == 1, what="the rejection counted")
+    assert all(s.seq == s0.seq for s in log.states if s.seq >= s0.seq)  # no new state
+    np.testing.assert_array_equal(log.last["x_target"], s0["x_target"])
     command(procs, [0.001, 0, 0, 0])  # and the service still works
-    assert log.next_after(s1.seq)["commands"] == s0["commands"] + 1
+    s1 = log.next_after(s0.seq)
+    assert s1["rejected"] == 1 and s1.t == pytest.approx(s0.t + 0.05)
+    assert s1["commands"] == s0["commands"] + 1
 
 
 def test_world_state_carries_what_sensors_need(beam):
@@ -176,6 +181,54 @@ def test_control_reset_set_and_errors(beam):
     assert not ok and "payload: expected a JSON object or a msgpack map" in body["error"]
     ok, status = procs.query("sim/control?format=json", json.dumps({"op": "status"}))
     assert ok and status["rejected"] == 0 and status["params"]["stiffness"] == 4.0
+
+
+def status(procs) -> dict:
+    ok, out = procs.query("sim/control?format=json", json.dumps({"op": "status"}))
+    assert ok, out
+    return out
+
+
+def test_a_bad_perturbation_is_refused_and_the_sim_carries_on(beam):
+    procs, log = beam
+    for req, match in (
+        ({"op": "perturb", "body": -1}, "body: expected a body's name, got int"),
+        ({"op": "perturb", "body": "seg6", "force": [0, 0, 1e12]}, "force: 1e+12 beyond"),
+        ({"op": "perturb", "body": "seg6", "duration": 1e9}, "duration: 1e+09 beyond"),
+    ):
+        ok, body = procs.query("sim/control?format=json", json.dumps(req))
+        assert not ok and match in body["error"]
+    s0 = log.last
+    command(procs, [0.001, 0, 0, 0])
+    assert log.next_after(s0.seq)["commands"] == s0["commands"] + 1
+    assert status(procs)["instabilities"] == 0
+
+
+def test_in_realtime_a_burst_of_commands_moves_the_robot_one_step_per_period(procs):
+    """100 commands of a full step each, in one burst: the sim applies the latest in
+    each period (the others dropped, counted in ``superseded``), so x_target never moves
+    by more than max_step per period.  (It applied each in turn: 32 × max_step.)"""
+    from sensorimotor.scenes import UltrasoundScene
+
+    procs.start("sim", "--scene", "ultrasound", "--mode", "realtime", "--command-timeout", "5")
+    procs.connect()
+    procs.wait_alive("sim")
+    log = StateLog(procs)
+    try:
+        wait_for(lambda: len(log.states) > 3, what="states")
+        step = np.asarray(UltrasoundScene.max_step)
+        start = len(log.states)
+        for k in range(100):
+            command(procs, step * np.array([1, 0, -1, 0, 0, 0]) * (1 if k % 2 else 0.5), seq=k)
+        wait_for(lambda: status(procs)["commands"] >= 1, what="commands applied")
+        wait_for(lambda: len(log.states) > start + 20, what="20 more periods")
+        X = np.array([s["x_target"] for s in log.states[start - 1 :]])
+        worst = np.max(np.abs(np.diff(X, axis=0)) / step)
+        st = status(procs)
+        assert worst <= 1.0 + 1e-9, worst
+        assert st["commands"] + st["superseded"] == 100 and st["superseded"] > 0
+    finally:
+        log.sub.undeclare()
 
 
 def test_realtime_watchdog_holds_the_robot_and_commands_resume(procs):

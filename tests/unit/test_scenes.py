@@ -217,7 +217,7 @@ def test_unknown_scene_parameters_are_named():
         make_scene("beam", control_period=0.0031)
 
 
-@pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0], [0, 0, 0], "left"])
+@pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0], [0, 0, 0], "left", [1e307, 0, 0, 0]])
 def test_bad_commands_raise_and_leave_the_robot_alone(beam, bad):
     beam.reset()
     before = beam.x_target.copy(), beam.data.ctrl.copy()
@@ -271,3 +271,53 @@ def test_a_resting_robot_never_decays_into_subnormal_numbers(name):
         assert _subnormal(getattr(d, field)) == 0, field
     # ... and the flush only ever zeroes what is physically nothing.
     assert np.all((d.qpos == 0) | (np.abs(d.qpos) > 1e-90))
+
+
+@pytest.mark.parametrize("name", ["beam", "ultrasound", "planar"])
+def test_no_command_moves_x_target_by_more_than_max_step_in_any_coordinate(name):
+    """Random commands up to twice the box's width, many driving into the workspace's edges
+    and the beam's reach sphere (whose projection once moved p_z by 0.0112 m against a
+    step of 0.01): every period's change of x_target is within max_step."""
+    scene = make_scene(name)
+    lo, hi = scene.workspace_bounds()
+    step = np.asarray(scene.max_step)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for k in range(300):
+        u = rng.uniform(-2.0, 2.0, scene.n) * (hi - lo)
+        before = scene.x_target.copy()
+        report = scene.command(u)
+        moved = np.abs(scene.x_target - before)
+        worst = max(worst, float(np.max(moved / step)))
+        np.testing.assert_allclose(report.u, scene.x_target - before, atol=1e-15)
+        assert np.all(scene.x_target >= lo - 1e-12) and np.all(scene.x_target <= hi + 1e-12)
+        if k % 10 == 0:
+            scene.step()
+    assert worst <= 1.0 + 1e-9, worst
+    with pytest.raises(ValueError, match="u: larger than 2 × the workspace box in"):
+        scene.command(2.01 * (hi - lo))
+
+
+def test_a_perturbation_is_bounded_and_an_unstable_step_restarts_cleanly(tmp_path, monkeypatch):
+    from sensorimotor.scenes.base import PERTURB_LIMITS
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT where it runs
+
+    beam = BeamScene()
+    for kwargs, match in (
+        ({"body": -1}, "body: expected a body's name, got int"),
+        ({"body": "seg6", "force": [0, 0, 1e12]}, "force: 1e.12 beyond the bound 200"),
+        ({"body": "seg6", "torque": [0, 50.0, 0]}, "torque: 50 beyond the bound 20"),
+        ({"body": "seg6", "duration": 1e9}, "duration: 1e.09 beyond the bound 5"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            beam.perturb(**kwargs)
+    assert beam._perturbation is None and PERTURB_LIMITS["force"] == 200.0
+    beam.command([0.005, 0.0, 0.0, 0.0])
+    beam.step()
+    beam.perturb("seg6", force=[0, 0, 3.0], duration=5.0)
+    beam.data.qvel[:] = np.inf  # what a blown-up integration leaves
+    assert beam.step() is False and beam.instabilities == 1
+    assert beam.time == 0.0 and beam._perturbation is None
+    np.testing.assert_allclose(beam.x_target, BeamScene().x_target, atol=1e-9)  # home
+    assert beam.step() is True and np.isfinite(beam.data.qpos).all()

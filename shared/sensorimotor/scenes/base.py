@@ -4,9 +4,13 @@ facts of its case study that the other layers need.
 A :class:`Scene` owns a MuJoCo model (the MJCF file beside its module), the physics and
 the position interface ``x_{t+1} = x_t + u_t``:
 
-1. u is bounded: scaled as a whole to the per-axis ``max_step`` (direction kept);
-2. x_target + u is clipped to the scene's workspace;
-3. differential IK (damped Newton on the task map) gives joint targets, within limits;
+1. u is refused when not finite or larger than twice the workspace box in any
+   coordinate (absurd), and otherwise bounded: scaled as a whole to the per-axis ``max_step``
+   (direction kept);
+2. x_target + u is clipped to the scene's workspace, and pulled back along the same
+   segment should that clip move any coordinate beyond ``max_step``;
+3. differential IK (damped Newton on the task map) gives joint targets, within limits
+   (a pose the joints cannot reach within a step holds instead);
 4. joint position servos track them for one control period.
 
 Every clip is reported in the :class:`CommandReport`, never silent.  Elements are found by
@@ -128,6 +132,12 @@ class SensorSetup:
     measure: Callable[[Any], np.ndarray]
     pipeline_sigma: tuple[float, ...] | None = None
     noise_model: str = "gaussian"
+
+
+#: A command larger than this many workspace boxes in any coordinate is absurd: refused.
+ABSURD_STEP = 2.0
+#: Bounds of a perturbation: ‖force‖ (N), ‖torque‖ (N·m), duration (s of sim time).
+PERTURB_LIMITS = {"force": 200.0, "torque": 20.0, "duration": 5.0}
 
 
 @dataclass
@@ -261,6 +271,7 @@ class Scene:
         self._qlo = np.array([self.model.joint(j).range[0] for j in self.arm_joints])
         self._qhi = np.array([self.model.joint(j).range[1] for j in self.arm_joints])
         self._max_step = np.asarray(self.max_step, dtype=float)
+        self.instabilities = 0  # times the physics went unstable and the scene restarted
         self.params = dict(self.PARAMS)
         self.set_params(params or {})
         self._home_q = self._solve_home()
@@ -370,17 +381,36 @@ class Scene:
 
     def command(self, u) -> CommandReport:
         """Apply the motion u (n,) through the position interface (joint targets only;
-        :meth:`step` then runs the physics)."""
+        :meth:`step` then runs the physics).
+
+        No path moves ``x_target`` by more than ``max_step`` in any coordinate: the step
+        is scaled to it, then the workspace (and a scene's reach) clips, then the joints;
+        a clip that would move another coordinate further (the beam's reach sphere
+        projects p_z as it pulls p_x in) is scaled back along the same segment, which
+        stays inside the box and the reach.  ValueError, and no motion, for a u that is
+        not finite or is absurd: larger than ``ABSURD_STEP`` × the workspace box in any
+        coordinate (no controller has a reason to ask for it)."""
         u = check.vector("u", u, self.n)
+        lo, hi = self.workspace_bounds()
+        absurd = np.abs(u) > ABSURD_STEP * (hi - lo)
+        if absurd.any():
+            names = ", ".join(self.task_names[j] for j in np.flatnonzero(absurd))
+            raise ValueError(
+                f"u: larger than {ABSURD_STEP:g} × the workspace box in {names}: refused"
+            )
         # Scale the whole step so that no coordinate exceeds its max_step.
         scaled = sat(u / self._max_step, 1.0) * self._max_step
         step_clipped = bool(np.any(scaled != u))
         x_new, ws_clipped = self._limit_workspace(self.x_target + scaled)
+        x_new = self._within_step(x_new)
         q, residual, joints_clipped = self.inverse_kinematics(x_new, self.data.ctrl[self._act])
         if joints_clipped:
             # Stay where the joints can actually take the robot, and say so.
             x_new = self._task_of_q(q)
             residual = 0.0
+            if np.any(np.abs(x_new - self.x_target) > self._max_step * (1 + 1e-9)):
+                # the joints' nearest pose is further than a step: hold instead
+                x_new, q = self.x_target.copy(), self.data.ctrl[self._act].copy()
         actual = x_new - self.x_target
         self.x_target = x_new
         self.data.ctrl[self._act] = q
@@ -389,6 +419,13 @@ class Scene:
             clipped={"step": step_clipped, "workspace": ws_clipped, "joints": joints_clipped},
             ik_residual=residual,
         )
+
+    def _within_step(self, x_new: np.ndarray) -> np.ndarray:
+        """x_new pulled back towards x_target until no coordinate moves beyond max_step."""
+        d = x_new - self.x_target
+        over = float(np.max(np.abs(d) / self._max_step))
+        # (rounding in the clips leaves a full step a hair over: not worth a pull-back)
+        return x_new if over <= 1.0 + 1e-9 else self.x_target + d / over
 
     def hold(self) -> None:
         """Hold the last commanded pose: no new set-point until commands resume.
@@ -422,9 +459,14 @@ class Scene:
     #: turn subnormal before the next flush.
     FLUSH_BELOW = 1e-100
 
-    def step(self) -> None:
-        """Advance one control period."""
+    def step(self) -> bool:
+        """Advance one control period.  False when the physics went unstable: MuJoCo
+        then resets its data by itself (time back to 0, a perturbation that would never
+        expire), so the scene restarts cleanly from home instead, counted in
+        ``instabilities``; the caller reports it."""
         d = self.data
+        t0 = d.time
+        unstable = False
         for _ in range(self.substeps):
             if self._perturbation is not None:
                 body, wrench, until = self._perturbation
@@ -434,21 +476,42 @@ class Scene:
                 else:
                     d.xfrc_applied[body] = wrench
             mujoco.mj_step(self.model, d)
+            if d.time < t0 or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+                unstable = True
+                break
+        if unstable:
+            self.instabilities += 1
+            self.reset()
+            return False
         for a in (d.qpos, d.qvel, d.qacc_warmstart, d.act):
             a[np.abs(a) < self.FLUSH_BELOW] = 0.0
+        return True
 
     def perturb(
         self, body: str, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0), duration: float = 0.1
     ) -> None:
-        """Push ``body`` with a world-frame wrench for ``duration`` seconds of sim time."""
+        """Push ``body`` with a world-frame wrench for ``duration`` seconds of sim time,
+        within ``PERTURB_LIMITS`` (‖force‖ N, ‖torque‖ N·m, duration s); ValueError naming
+        what is out of them, and nothing applied."""
+        if not isinstance(body, str):
+            raise ValueError(f"body: expected a body's name, got {type(body).__name__}")
         try:
             bid = self.model.body(body).id
-        except KeyError as exc:
+        except (KeyError, IndexError) as exc:
             raise ValueError(f"body: no body named {body!r} in scene {self.name!r}") from exc
         wrench = np.concatenate(
             [check.vector("force", force, 3), check.vector("torque", torque, 3)]
         )
         duration = check.scalar("duration", duration, strict=True)
+        for name, value in (
+            ("force", float(np.linalg.norm(wrench[:3]))),
+            ("torque", float(np.linalg.norm(wrench[3:]))),
+            ("duration", duration),
+        ):
+            if value > PERTURB_LIMITS[name]:
+                raise ValueError(
+                    f"{name}: {value:g} beyond the bound {PERTURB_LIMITS[name]:g} of a perturbation"
+                )
         if self._perturbation is not None:
             self.data.xfrc_applied[self._perturbation[0]] = 0.0
         self._perturbation = (bid, wrench, self.data.time + duration)
