@@ -35,7 +35,14 @@ from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.logic.servo import Servo
-from sensorimotor.messages import Features, check_request, decode, encode, parse_request
+from sensorimotor.messages import (
+    INPUT_ERRORS,
+    Features,
+    check_request,
+    decode,
+    encode,
+    parse_request,
+)
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -147,15 +154,15 @@ class ControllerService:
 
     def _reject(self, what: str, exc: Exception) -> None:
         self.rejected[what] += 1
-        self._bad.warning("rejected %s #%d: %s", what, self.rejected[what], exc)
+        self._bad.warning("rejected %s #%d: %.200s", what, self.rejected[what], exc)
 
     # ---------------------------------------------------------------- inputs
     def on_features(self, sample) -> None:
         try:
             msg = decode("features", sample.payload.to_bytes())
-        except ValueError as exc:
+            self.servo.on_features(Features.of(msg))
+        except INPUT_ERRORS as exc:
             return self._reject("features", exc)
-        self.servo.on_features(Features.of(msg))
 
     def on_jacobian(self, sample) -> None:
         try:
@@ -163,13 +170,13 @@ class ControllerService:
             self.servo.on_jacobian(
                 msg["features"], msg["names"], msg["jacobian"], msg["method"], msg["unknown"]
             )
-        except ValueError as exc:
+        except INPUT_ERRORS as exc:
             self._reject("jacobian", exc)
 
     def on_state(self, sample) -> None:
         try:
             msg = decode("robot_state", sample.payload.to_bytes())
-        except ValueError as exc:
+        except INPUT_ERRORS as exc:
             return self._reject("state", exc)
         if msg.seq < self._acted_seq:
             self._acted_seq = -1  # the sim restarted
@@ -182,7 +189,7 @@ class ControllerService:
             self._pending_rejected = msg["rejected"]
             try:
                 self.servo.on_state(msg["x_target"], msg["x_min"], msg["x_max"])
-            except ValueError as exc:
+            except INPUT_ERRORS as exc:
                 self._reject("state", exc)
 
     def set_target(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -198,7 +205,7 @@ class ControllerService:
     def on_target_put(self, sample) -> None:
         try:
             self.set_target(parse_request(sample.payload.to_bytes()))
-        except ValueError as exc:
+        except INPUT_ERRORS as exc:
             self._reject("target", exc)
 
     def target_query(self, query) -> dict[str, Any]:

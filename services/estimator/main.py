@@ -31,6 +31,7 @@ from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.messages import (
+    INPUT_ERRORS,
     Features,
     MessageError,
     check_request,
@@ -132,8 +133,27 @@ class EstimatorService:
                     self.fusion.method,
                     self.fusion.updates,
                 )
-            except (OSError, ValueError) as exc:
-                log.warning("snapshot %s not reloaded: %s", settings.snapshot, exc)
+            except (OSError, *INPUT_ERRORS) as exc:
+                # a bad snapshot is moved aside, and the estimator starts fresh
+                aside = self._move_aside(settings.snapshot)
+                log.warning(
+                    "snapshot %s not reloaded (%s: %.200s); moved to %s, starting fresh",
+                    settings.snapshot,
+                    type(exc).__name__,
+                    exc,
+                    aside,
+                )
+
+    @staticmethod
+    def _move_aside(path: str) -> str | None:
+        """Rename a snapshot that cannot be restored to ``<path>.bad-<time>``, so that it
+        is neither lost nor read again; the new name, or None if it cannot be moved."""
+        aside = f"{path}.bad-{time.strftime('%Y%m%dT%H%M%S')}"
+        try:
+            Path(path).rename(aside)
+        except OSError:
+            return None
+        return aside
 
     def declare(self) -> None:
         k, ep = self.keys, self.ep
@@ -151,9 +171,9 @@ class EstimatorService:
             msg = decode("robot_state", sample.payload.to_bytes())
             x = msg["x_target"] if self.settings.motion == "command" else msg["x"]
             return bool(self.fusion.on_state(msg.t, msg.seq, x))
-        except ValueError as exc:
+        except INPUT_ERRORS as exc:
             self.rejected["state"] += 1
-            self._bad.warning("rejected robot state #%d: %s", self.rejected["state"], exc)
+            self._bad.warning("rejected robot state #%d: %.200s", self.rejected["state"], exc)
             return False
 
     def on_features(self, sample) -> bool:
@@ -162,12 +182,12 @@ class EstimatorService:
             sensor = self.keys.sensor_of(sample.key_expr)
             if msg["sensor"] != sensor:
                 raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
-        except ValueError as exc:
+            self._ask_info(sensor)
+            out = self.fusion.on_features(Features.of(msg))
+        except INPUT_ERRORS as exc:
             self.rejected["features"] += 1
-            self._bad.warning("rejected features #%d: %s", self.rejected["features"], exc)
+            self._bad.warning("rejected features #%d: %.200s", self.rejected["features"], exc)
             return False
-        self._ask_info(sensor)
-        out = self.fusion.on_features(Features.of(msg))
         return bool(out and out["status"] == "updated")
 
     def _ask_info(self, sensor: str) -> None:
@@ -190,13 +210,12 @@ class EstimatorService:
         sensor, reply = item
         if reply.ok is None:
             return
-        try:
-            info = parse_request(reply.ok.payload.to_bytes())
-        except MessageError as exc:
-            log.warning("sensor %s: unreadable info: %s", sensor, exc)
-            return
         before = self.fusion.features
-        self.fusion.on_info(sensor, info)
+        try:
+            self.fusion.on_info(sensor, parse_request(reply.ok.payload.to_bytes()))
+        except INPUT_ERRORS as exc:
+            log.warning("sensor %s: unreadable info: %.200s", sensor, exc)
+            return
         if self.fusion.features != before:
             log.info("features %s → %s (%s announces them)", before, self.fusion.features, sensor)
 
@@ -262,6 +281,10 @@ class EstimatorService:
                     self.fusion.restore(load_state(path))
                 except OSError as exc:
                     raise ValueError(f"path: cannot read {path}: {exc}") from exc
+                except INPUT_ERRORS as exc:
+                    if isinstance(exc, ValueError):
+                        raise
+                    raise ValueError(f"path: not a snapshot ({type(exc).__name__})") from exc
                 self.snapshots["loaded"] += 1
             out = {"ok": True, "op": op, "path": path, "updates": self.fusion.updates}
         log.info("control: %s", {k: v for k, v in out.items() if k != "A0"})

@@ -28,7 +28,7 @@ from typing import Any
 from sensorimotor import config, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
-from sensorimotor.messages import MessageError, decode, encode
+from sensorimotor.messages import INPUT_ERRORS, decode, encode
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.sensors import SensorSpec, make_sensor
 from sensorimotor.transport.bus import RateLimitedLog
@@ -84,17 +84,26 @@ class SensorService:
         try:
             world = decode("world_state", sample.payload.to_bytes())
             reading = self.sensor.sample(world)
-        except (MessageError, ValueError) as exc:
+        except INPUT_ERRORS as exc:
             self.rejected += 1
-            self._reject_log.warning("rejected world state #%d: %s", self.rejected, exc)
+            self._reject_log.warning("rejected world state #%d: %.200s", self.rejected, exc)
             return
         if reading is None:
             return  # not due at this sim time
-        self.seq += 1
         s = self.sensor
-        payload = encode(
-            "features", t=reading.t, seq=self.seq, source=self.id, **s.features(reading).fields()
-        )
+        try:
+            payload = encode(
+                "features",
+                t=reading.t,
+                seq=self.seq + 1,
+                source=self.id,
+                **s.features(reading).fields(),
+            )
+        except INPUT_ERRORS as exc:  # a measurement the schema refuses: never published
+            self.rejected += 1
+            self._reject_log.warning("unpublishable measurement: %.200s", exc)
+            return
+        self.seq += 1
         s.counts["published"] += 1
         if reading.y is None:
             self._reject_log.warning("no measurement at t=%.3f: %s", reading.t, reading.reason)

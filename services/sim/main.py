@@ -29,7 +29,14 @@ from typing import ClassVar
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
-from sensorimotor.messages import Encoder, MessageError, check_request, decode, parse_request
+from sensorimotor.messages import (
+    INPUT_ERRORS,
+    Encoder,
+    MessageError,
+    check_request,
+    decode,
+    parse_request,
+)
 from sensorimotor.scenes import SCENES, make_scene, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, serve
@@ -176,7 +183,7 @@ class Sim:
             if u.shape != (self.scene.n,):
                 raise MessageError(f"u: expected shape ({self.scene.n},), got {u.shape}")
             report = self.scene.command(u)
-        except (ValueError, ArithmeticError, TypeError, RecursionError, MemoryError) as exc:
+        except INPUT_ERRORS as exc:
             self.rejected += 1
             self._reject_log.warning("rejected command #%d: %.200s", self.rejected, exc)
             return False

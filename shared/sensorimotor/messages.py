@@ -388,10 +388,68 @@ def _vector_head(size: int) -> bytes:
     return msgpack.packb(arrays.encode(np.zeros(size), binary=True))[: -8 * size or None]
 
 
+#: What handling one hostile input may raise.  Every input path of a service (its
+#: subscribers, queryables, snapshot and files) catches these: no message stops it.
+INPUT_ERRORS = (
+    ValueError,  # MessageError included
+    TypeError,
+    KeyError,
+    IndexError,
+    AttributeError,
+    ArithmeticError,
+    RecursionError,
+    MemoryError,
+)
+#: Decoding limits, checked before and while parsing: the payload's size, the length of
+#: any one array, map or string, and the depth of nesting (a typed array is depth 2).
+MAX_PAYLOAD = 4 << 20
+MAX_LENGTH = 1 << 20
+MAX_DEPTH = 12
+
+
+def _bounded(data: bytes) -> bytes:
+    if len(data) > MAX_PAYLOAD:
+        raise MessageError(f"payload: {len(data)} bytes, more than the {MAX_PAYLOAD} allowed")
+    return data
+
+
+def _unpack(data: bytes):
+    """msgpack with the limits: the lengths while parsing, the depth after."""
+    return _shallow(
+        msgpack.unpackb(
+            data,
+            raw=False,
+            strict_map_key=False,
+            max_str_len=MAX_LENGTH,
+            max_bin_len=MAX_PAYLOAD,
+            max_array_len=MAX_LENGTH,
+            max_map_len=MAX_LENGTH,
+            max_ext_len=0,
+        )
+    )
+
+
+def _shallow(body):
+    """``body`` if it nests at most ``MAX_DEPTH`` deep (walked without recursion)."""
+    stack = [(body, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, dict | list | tuple):
+            if depth > MAX_DEPTH:
+                raise MessageError(f"payload: nested deeper than {MAX_DEPTH}")
+            items = v.values() if isinstance(v, dict) else v
+            stack.extend((c, depth + 1) for c in items if isinstance(c, dict | list | tuple))
+            if isinstance(v, dict) and not all(isinstance(k, str | int | float) for k in v):
+                raise MessageError("payload: map keys must be strings or numbers")
+    return body
+
+
 def decode(kind: str, payload: bytes) -> Message:
     """Decode and validate; raises :class:`MessageError` naming the first bad field."""
     try:
-        body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False)
+        body = _unpack(_bounded(bytes(payload)))
+    except MessageError:
+        raise
     except Exception as exc:  # msgpack raises several unrelated types
         raise MessageError(f"payload: not a msgpack message ({type(exc).__name__})") from exc
     if not isinstance(body, dict):
@@ -432,20 +490,22 @@ def parse_request(payload: bytes | None) -> dict[str, Any]:
     MessageError
         When the payload is neither, or is not a map.
     """
-    data = bytes(payload or b"")
+    data = _bounded(bytes(payload or b""))
     if not data.strip():
         return {}
     body = None
     first = data[0]
     if 0x80 <= first <= 0x8F or first in (0xDE, 0xDF):
         try:
-            body = msgpack.unpackb(data, raw=False, strict_map_key=False)
+            body = _unpack(data)
+        except MessageError:
+            raise
         except Exception:
             body = None
     if body is None:
         try:
-            body = json.loads(data.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            body = _shallow(json.loads(data.decode("utf-8")))
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise MessageError("payload: expected a JSON object or a msgpack map") from exc
     if not isinstance(body, dict):
         raise MessageError("payload: expected a JSON object or a msgpack map")

@@ -50,10 +50,17 @@ class Method:
     extras: tuple[str, ...] = ()
 
 
+#: Most units a distributed method may have (a grid of 10 000 per axis was a
+#: MemoryError that stopped the estimator), and the most per axis.
+MAX_UNITS, MAX_GRID = 20_000, 20
+
+
 def _kalman(A0, p, priors, ctx) -> Estimator:
     m, n = A0.shape
     for k in ("P0", "process_noise"):
         if isinstance(p[k], list):
+            if len(p[k]) != n:
+                raise ValueError(f"{k}: expected {n} variances (one per task coordinate)")
             p[k] = np.diag(np.asarray(p[k], dtype=float))
     return KalmanBroyden(m, n, measurement_noise=ctx["noise"], A0=A0, **p)
 
@@ -61,7 +68,12 @@ def _kalman(A0, p, priors, ctx) -> Estimator:
 def _units(A0, p, priors, ctx, combined: bool) -> Estimator:
     m, n = A0.shape
     lo, hi = (np.asarray(b, dtype=float) for b in priors.box)
-    centres = grid_centres(lo, hi, [int(p.pop("grid"))] * n)
+    grid = p.pop("grid")
+    if isinstance(grid, bool) or not isinstance(grid, int) or not 1 <= grid <= MAX_GRID:
+        raise ValueError(f"grid: expected an integer in [1, {MAX_GRID}], got {grid!r}")
+    if grid**n > MAX_UNITS:
+        raise ValueError(f"grid: {grid}^{n} units, more than the {MAX_UNITS} allowed")
+    centres = grid_centres(lo, hi, [grid] * n)
     # distances in units of the box's widths: metres and radians weigh alike
     p.setdefault("scale", (hi - lo).tolist())
     return Distributed(centres, m, A0=A0, combined=combined, **p)

@@ -77,6 +77,9 @@ from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
 
 _D = defaults.CONTROLLER
+#: Bounds of the gains: λ beyond 2 overshoots even with the true Jacobian; a damping of
+#: 1e300 or a limit of 1e-300 gave u = 0 while the status said converging.
+GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
 #: Actions without progress towards a tour's waypoint before it is skipped.
 TOUR_PATIENCE = 20
 #: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
@@ -257,8 +260,11 @@ class Servo:
         for name, value in changes.items():
             if name == "limit" and value is None:
                 new[name] = None  # no saturation
-            else:
-                new[name] = _positive(name, value, zero=name != "limit")
+                continue
+            new[name] = _positive(name, value, zero=name != "limit")
+            lo, hi = GAIN_LIMITS[name]
+            if not lo <= new[name] <= hi:
+                raise ValueError(f"{name}: expected a number in [{lo:g}, {hi:g}], got {value!r}")
         for name, value in new.items():
             setattr(self, name, value)
         return self.gains()

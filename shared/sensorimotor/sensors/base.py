@@ -35,6 +35,12 @@ class IncompatibleWorld(ValueError):  # noqa: N818 (as NoMeasurement)
     """A world state that does not fit this sensor's model (scene, model hash, sizes)."""
 
 
+#: Bounds of a sensor's settings: σ (feature units), rate (per sim second), latency (s).
+#: A σ of 1e200 once made every later measurement unpublishable; a latency of hours
+#: would hold every measurement in memory.
+LIMITS = {"noise": 1e6, "rate": 1e4, "latency": 10.0}
+
+
 @dataclass
 class SensorSpec:
     """What every sensor is configured with (the ``[sensor]`` settings section).
@@ -64,12 +70,16 @@ class SensorSpec:
     seed: int = 0
 
     def __post_init__(self):
-        if any(not (np.isfinite(s) and s >= 0) for s in self.noise):
-            raise ValueError(f"sensor.noise: expected σ values >= 0, got {self.noise!r}")
+        if any(not (np.isfinite(s) and 0 <= s <= LIMITS["noise"]) for s in self.noise):
+            raise ValueError(
+                f"sensor.noise: expected σ values in [0, {LIMITS['noise']:g}], got {self.noise!r}"
+            )
         for name in ("rate", "latency"):
             v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"sensor.{name}: expected a number >= 0, got {v!r}")
+            if not (np.isfinite(v) and 0 <= v <= LIMITS[name]):
+                raise ValueError(
+                    f"sensor.{name}: expected a number in [0, {LIMITS[name]:g}], got {v!r}"
+                )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(
                 f"sensor.dropout: expected a probability in [0, 1), got {self.dropout}"
@@ -320,6 +330,8 @@ class Sensor:
                 ).copy()
                 if not (np.isfinite(sigma).all() and (sigma >= 0).all()):
                     raise ValueError("noise: expected σ values >= 0")
+                if (sigma > LIMITS["noise"]).any():
+                    raise ValueError(f"noise: expected σ values <= {LIMITS['noise']:g}")
                 self.sigma = sigma
             self.spec = spec
             return {"ok": True, "op": "set", "info": self.info()}

@@ -22,8 +22,13 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from sensorimotor.messages import MessageError, parse_request, query_format, reply_payload
-from sensorimotor.transport.bus import StopSignal, open_session
+from sensorimotor.messages import (
+    INPUT_ERRORS,
+    parse_request,
+    query_format,
+    reply_payload,
+)
+from sensorimotor.transport.bus import RateLimitedLog, StopSignal, open_session
 
 log = logging.getLogger("sensorimotor.transport.service")
 
@@ -111,6 +116,11 @@ def request_of(query) -> dict[str, Any]:
     return parse_request(query.payload.to_bytes() if query.payload is not None else b"")
 
 
+#: One rate-limited log of refused requests per key: 156 refused 1 MB requests once wrote
+#: 156 MB of log.
+_REFUSALS: dict[str, RateLimitedLog] = {}
+
+
 def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -> bool:
     """Reply to ``query`` on ``key`` with ``handler()``, in the format it asked for; a
     ValueError (MessageError included) becomes an error reply that says what was wrong.
@@ -120,12 +130,18 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
     service loop's variable, would keep the querier waiting for more replies until its
     timeout."""
     fmt = query_format(query.parameters)
+    size = 0 if query.payload is None else len(query.payload.to_bytes())
     try:
         try:
             body = handler()
-        except (MessageError, ValueError, TypeError) as exc:
-            logger.warning("%s: request refused: %s", key, exc)
-            query.reply_err(reply_payload({"ok": False, "error": str(exc)}, fmt))
+        except INPUT_ERRORS as exc:
+            # what was wrong, short (a 1 MB request must not come back, or be logged, whole)
+            why = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+            why = why[:500]
+            if key not in _REFUSALS:
+                _REFUSALS[key] = RateLimitedLog(logger)
+            _REFUSALS[key].warning("%s: request refused (%d bytes): %.200s", key, size, why)
+            query.reply_err(reply_payload({"ok": False, "error": why}, fmt))
             return False
         query.reply(key, reply_payload(body, fmt))
         return True

@@ -1,0 +1,207 @@
+"""Hostile input against the running stack, from a plain Zenoh client on loopback: the
+messages that each once stopped a service, then seeded malformed input on every key
+and queryable.  No service may stop, and the loop must still answer and act.
+
+Seeded and bounded: ``FUZZ_PER_KEY`` generated payloads per key (a few seconds in all).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from sensorimotor.messages import SCHEMA_VERSION, encode
+from sensorimotor.transport.local import LocalStack, NoReply, wait_for
+
+pytestmark = pytest.mark.integration
+
+FUZZ_PER_KEY = 150
+SERVICES = ("router", "sim", "tracker", "estimator", "controller")
+
+
+def nested(depth: int, leaf=0):
+    v = leaf
+    for _ in range(depth):
+        v = [v]
+    return v
+
+
+#: 1000 arrays deep, as the bytes a client sends (too deep for json.dumps or packb)
+DEEP_JSON = b"[" * 1000 + b"0" + b"]" * 1000
+DEEP_PACK = b"\x91" * 1000 + b"\x00"
+
+
+def with_deep(prefix: dict, field: str, packed: bool) -> bytes:
+    """A map whose ``field`` holds the 1000-deep array."""
+    if packed:
+        head = msgpack.packb({**prefix, field: 0})[:-1]  # the map, its last value cut
+        return head + DEEP_PACK
+    return json.dumps({**prefix, field: 0}).encode()[:-2] + b" " + DEEP_JSON + b"}"
+
+
+def header(kind: str, **fields) -> dict:
+    return {"v": SCHEMA_VERSION, "kind": kind, "t": 0.0, "seq": 1, "source": "evil", **fields}
+
+
+def killers() -> dict[str, list[bytes]]:
+    """Per key: the single messages that each stopped a service on the landed tree."""
+    return {
+        "robot/command": [
+            encode("command", t=0.0, seq=1, source="evil", u=np.array([1e307, 0, 0, 0])),
+            with_deep(header("command"), "u", packed=True),
+        ],
+        "controller/target": [
+            with_deep({}, "target", packed=False),
+            with_deep({}, "target", packed=True),
+        ],
+        "sensors/tracker/features": [
+            with_deep(header("features"), "names", packed=True),
+            encode(
+                "features",
+                t=0.0,
+                seq=1,
+                source="tracker",
+                sensor="tracker",
+                modality="shape",
+                names=["kappa", "kappa"],
+                y=np.array([1.0, 2.0]),
+                reason=None,
+                sigma=np.array([1e200, 1e200]),
+                calibration="",
+                state_seq=10**9,
+                validate=False,
+            ),
+        ],
+        "robot/state": [with_deep(header("robot_state"), "x", packed=True)],
+    }
+
+
+def _j(body) -> bytes:
+    return json.dumps(body).encode()
+
+
+QUERIES = {
+    "sim/control": [
+        _j({"op": "perturb", "body": -1}),
+        _j({"op": "perturb", "body": "seg6", "force": [0, 0, 1e12], "duration": 1e9}),
+        with_deep({"op": "set"}, "params", packed=False),
+    ],
+    "controller/control": [_j({"gain": 1e9}), _j({"damping": 1e300}), _j({"limit": 1e-300})],
+    "controller/target": [with_deep({}, "target", packed=True)],
+    "estimator/control": [
+        _j({"op": "switch", "method": "distributed", "params": {"grid": 10000}}),
+        _j({"op": "switch", "method": "kalman", "params": {"P0": [1.0] * 10**6}}),
+        with_deep({"op": "reset"}, "A0", packed=False),
+    ],
+    "sensors/tracker/control": [_j({"op": "set", "noise": [1e200, 1e200]})],
+    "estimator/state": [DEEP_JSON],
+}
+
+
+def generated(rng: np.random.Generator, kind: str) -> bytes:
+    """One malformed payload: random bytes, a truncated message, a wrong type per
+    field, huge or non-finite numbers, deep or wide nesting."""
+    pick = int(rng.integers(6))
+    if pick == 0:
+        return rng.bytes(int(rng.integers(0, 200)))
+    good = msgpack.packb(header(kind, u={"shape": [4], "data": [0.0] * 4}))
+    if pick == 1:
+        return good[: int(rng.integers(1, len(good)))]
+    junk = [None, True, -1, 1e308, float("nan"), "x" * 1000, [], {}, nested(50), [1.0] * 5000]
+    body = header(kind)
+    for name in ("u", "x", "y", "names", "sigma", "features", "jacobian", "target", "op"):
+        if rng.random() < 0.5:
+            body[name] = junk[int(rng.integers(len(junk)))]
+    if pick == 2:
+        body["v"] = junk[int(rng.integers(len(junk)))]
+    if pick == 3:
+        return json.dumps(body, allow_nan=True).encode()
+    return msgpack.packb(body)
+
+
+def alive(stack: LocalStack) -> set[str]:
+    replies = stack.client.liveliness().get(stack.key("alive/*"), timeout=2.0)
+    return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+
+
+def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
+    stack = LocalStack("hx" + str(abs(hash(request.node.nodeid)) % 10**6), quiet=True)
+    try:
+        stack.start("router")
+        stack.start("sim", "--scene", "beam", "--mode", "lockstep")
+        stack.start("tracker", "--scene", "beam")
+        stack.start("estimator", "--scene", "beam")
+        stack.start("controller", "--scene", "beam")
+        stack.connect()
+        stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=60)
+        wait_for(lambda: controller(stack)["features"] is not None, 60, "the loop running")
+
+        sent = {}
+        for key, payloads in killers().items():
+            for p in payloads:
+                stack.client.put(stack.key(key), p)
+            sent[key] = len(payloads)
+        refused = {}
+        for key, bodies in QUERIES.items():
+            for body in bodies:
+                try:
+                    ok, reply = stack.query(key, body, timeout=10.0)
+                except NoReply:
+                    ok, reply = None, None
+                # refused, with a reply (the state query ignores what it carries)
+                assert ok is (key == "estimator/state"), (key, body[:80], reply)
+                refused[key] = refused.get(key, 0) + 1
+        rng = np.random.default_rng(12)
+        kinds = {
+            "robot/command": "command",
+            "robot/state": "robot_state",
+            "world/state": "world_state",
+            "sensors/tracker/features": "features",
+            "estimator/jacobian": "jacobian",
+            "controller/target": "target",
+        }
+        for key, kind in kinds.items():
+            for _ in range(FUZZ_PER_KEY):
+                stack.client.put(stack.key(key), generated(rng, kind))
+            sent[key] = sent.get(key, 0) + FUZZ_PER_KEY
+        for key in ("sim/control", "controller/control", "estimator/control", "estimator/state"):
+            for _ in range(FUZZ_PER_KEY // 5):
+                try:
+                    stack.query(key, generated(rng, "request"), timeout=5.0)
+                except NoReply:
+                    pass
+        time.sleep(1.0)
+        assert set(SERVICES) - {"router"} <= alive(stack), stack.output()
+        for name, proc in stack.procs.items():
+            assert proc.poll() is None, f"{name} exited: {stack.output()}"
+        # Still answering, and still acting: the controller's commands keep the sim
+        # stepping, the estimator keeps updating.
+        t0 = sim_status(stack)["t"]
+        u0 = estimator(stack)["updates"]
+        wait_for(lambda: sim_status(stack)["t"] > t0 + 0.5, 20, "the sim stepping")
+        wait_for(lambda: estimator(stack)["updates"] > u0, 20, "the estimator updating")
+        st = sim_status(stack)
+        assert st["instabilities"] == 0 and st["rejected"] >= sent["robot/command"] - 10
+        assert all(np.isfinite(estimator(stack)["jacobian"]).ravel())
+        gains = controller(stack)["gains"]
+        assert gains["gain"] <= 2.0 and gains["damping"] <= 1e3
+    finally:
+        stack.close()
+
+
+def controller(stack):
+    return stack.query("controller/state?format=json", timeout=5.0)[1]
+
+
+def estimator(stack):
+    return stack.query("estimator/state?format=json", timeout=5.0)[1]
+
+
+def sim_status(stack):
+    ok, st = stack.query("sim/control?format=json", json.dumps({"op": "status"}), timeout=5.0)
+    assert ok, st
+    return st
