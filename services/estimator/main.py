@@ -8,7 +8,8 @@
 - publishes ``estimator/jacobian`` on every update (and a heartbeat while idle);
 - answers ``estimator/state`` (msgpack, ``?format=json``) and ``estimator/control``:
   ``{"op": "reset"}``, ``{"op": "switch", "method": "broyden", "params": {...}}``,
-  ``{"op": "save", "path": ...}``, ``{"op": "load", "path": ...}``,
+  ``{"op": "save", "path": name}``, ``{"op": "load", "path": name}`` (a name in the
+  snapshot folder, the configured snapshot's; none: that snapshot),
   ``{"op": "explore", "action": "start" | "finish", "shape": [...]}`` (the distributed
   units' exploration phase: keep samples, then place the units on the poses visited);
 - follows sensors through ``alive/*`` and ``sensors/<id>/info``;
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -44,6 +46,8 @@ from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
 
 log = logging.getLogger("estimator")
+#: A snapshot's name in the snapshot folder: no separator, no leading dot (so no "..").
+SNAPSHOT_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}")
 _D = defaults.ESTIMATOR
 
 #: Services whose liveliness tokens are not sensors.
@@ -143,6 +147,23 @@ class EstimatorService:
                     exc,
                     aside,
                 )
+
+    def _snapshot_file(self, name) -> Path:
+        """The snapshot ``name`` (None: the configured one) in the snapshot folder, the
+        configured snapshot's own; ValueError for anything else: an absolute path, a
+        separator, ``..`` (a save once wrote outside it, and a load's error told which
+        files exist elsewhere)."""
+        if not self.settings.snapshot:
+            raise ValueError("path: no snapshot folder is configured (set snapshot)")
+        if name is None:
+            return Path(self.settings.snapshot)
+        if not isinstance(name, str) or not SNAPSHOT_NAME.fullmatch(name):
+            shown = repr(name)[:80]
+            raise ValueError(
+                "path: expected a snapshot's name in the snapshot folder (letters, digits, "
+                f"'.', '_', '-', not starting with '.'), got {shown}"
+            )
+        return Path(self.settings.snapshot).parent / name
 
     @staticmethod
     def _move_aside(path: str) -> str | None:
@@ -271,16 +292,17 @@ class EstimatorService:
         elif op == "explore":
             out = self.fusion.explore(request.get("action"), request.get("shape"))
         elif op in ("save", "load"):
-            path = request.get("path") or self.settings.snapshot
-            if not path or not isinstance(path, str):
-                raise ValueError("path: expected a file path (no snapshot path is configured)")
+            path = str(self._snapshot_file(request.get("path")))
             if op == "save":
                 self.save(path)
             else:
                 try:
                     self.fusion.restore(load_state(path))
                 except OSError as exc:
-                    raise ValueError(f"path: cannot read {path}: {exc}") from exc
+                    raise ValueError(
+                        f"path: no readable snapshot named {Path(path).name!r} in the "
+                        "snapshot folder"
+                    ) from exc
                 except INPUT_ERRORS as exc:
                     if isinstance(exc, ValueError):
                         raise

@@ -205,3 +205,42 @@ def sim_status(stack):
     ok, st = stack.query("sim/control?format=json", json.dumps({"op": "status"}), timeout=5.0)
     assert ok, st
     return st
+
+
+def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_aside(
+    procs, tmp_path
+):
+    import os
+
+    folder = tmp_path / "data"
+    folder.mkdir()
+    (folder / "estimator.msgpack").write_bytes(b"\x00 not a snapshot")  # bad at start
+    os.mkfifo(folder / "pipe")
+    outside = tmp_path / "outside"
+    procs.start("estimator", "--scene", "beam", "--snapshot", str(folder / "estimator.msgpack"))
+    procs.connect()
+    procs.wait_alive("estimator")
+    aside = [p.name for p in folder.iterdir() if p.name.startswith("estimator.msgpack.bad-")]
+    assert len(aside) == 1  # moved aside, not lost, and the estimator started fresh
+
+    def control(body):
+        return procs.query("estimator/control?format=json", json.dumps(body), timeout=5.0)
+
+    for path in ("../outside", str(outside), "/etc/shadow", "/nonexistent", ".hidden", ""):
+        for op in ("save", "load"):
+            ok, reply = control({"op": op, "path": path})
+            assert not ok and "path: expected a snapshot's name" in reply["error"], (op, path)
+    assert not outside.exists()
+    t0 = time.monotonic()
+    ok, reply = control({"op": "load", "path": "pipe"})  # a FIFO: refused, not waited on
+    assert not ok and "no readable snapshot named 'pipe'" not in reply["error"]
+    assert "not a regular file" in reply["error"] and time.monotonic() - t0 < 3.0
+    ok, reply = control({"op": "load", "path": "missing"})
+    assert not ok and reply["error"] == (
+        "path: no readable snapshot named 'missing' in the snapshot folder"
+    )
+    ok, _ = control({"op": "save", "path": "other.msgpack"})
+    assert ok and (folder / "other.msgpack").is_file()
+    ok, loaded = control({"op": "load", "path": "other.msgpack"})
+    assert ok and loaded["op"] == "load"
+    assert "estimator" in alive(procs)

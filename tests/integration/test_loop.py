@@ -7,6 +7,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 
 import msgpack
 import numpy as np
@@ -107,11 +108,17 @@ def test_ultrasound_reaches_the_default_and_a_json_target(procs):
 
     # An operator's jog along the elevation axis takes the inclusion out of the image
     # slice (±3 mm): μ is lost, the controller holds, then goes back to the last pose
-    # where every feature was measured, and the loop converges again.
-    jog = np.array([0.0, 0.005, 0.0, 0.0, 0.0, 0.0])
-    procs.client.put(
-        procs.key("robot/command"), encode("command", t=0.0, seq=1, source="test", u=jog)
-    )
+    # where every feature was measured, and the loop converges again.  (In realtime the
+    # sim applies the latest command of each period: the jog must outlast the
+    # controller's own commands in some of them, so it is repeated until μ is lost.)
+    jog = np.array([0.0, 0.001, 0.0, 0.0, 0.0, 0.0])
+    deadline = time.monotonic() + 10.0
+    while "out of the slice" not in (state(procs)["reason"] or ""):
+        assert time.monotonic() < deadline, "the jog never took the inclusion out of view"
+        procs.client.put(
+            procs.key("robot/command"), encode("command", t=0.0, seq=1, source="test", u=jog)
+        )
+        time.sleep(0.03)
     st = wait_for(
         lambda: (s := state(procs))["counts"]["recovering"] >= 1 and s,
         timeout=15,

@@ -13,6 +13,7 @@ estimator: each row keeps its own last y and the motion accumulated since then.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -306,13 +307,30 @@ def save_state(state: dict[str, Any], path) -> None:
         raise
 
 
-def load_state(path) -> dict[str, Any]:
-    """Read a state dict written by :func:`save_state`; ValueError if it is not one."""
-    data = Path(path).read_bytes()
+#: The largest snapshot read (the biggest network of units is a few MB).
+MAX_SNAPSHOT = 64 << 20
+
+
+def load_state(path, max_bytes: int = MAX_SNAPSHOT) -> dict[str, Any]:
+    """Read a state dict written by :func:`save_state`; ValueError if it is not one.
+
+    Only a regular file is read (opened non-blocking, so a FIFO or a device can neither
+    block nor feed it), at most ``max_bytes`` of it; OSError when there is none."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"{path}: not a regular file")
+        if info.st_size > max_bytes:
+            raise ValueError(f"{path}: {info.st_size} bytes, more than the {max_bytes} read")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(max_bytes + 1)
+    finally:
+        os.close(fd)
     try:
         state = msgpack.unpackb(data, raw=False, strict_map_key=False)
-    except (msgpack.exceptions.ExtraData, ValueError, msgpack.exceptions.UnpackException) as exc:
-        raise ValueError(f"{path}: not an estimator snapshot ({exc})") from exc
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise ValueError(f"{path}: not an estimator snapshot ({type(exc).__name__})") from exc
     if not isinstance(state, dict):
         raise ValueError(f"{path}: not an estimator snapshot")
     return state
