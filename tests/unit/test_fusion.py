@@ -681,3 +681,25 @@ def test_the_estimator_explores_only_with_units_to_place():
         f.explore("begin")
     assert f.explore("start") == {"ok": True, "op": "explore", "action": "start"}
     assert f.report()["exploring"] == 0
+
+
+def test_a_switch_hands_over_what_was_learned_and_a_bad_snapshot_changes_nothing():
+    f = Fusion("beam", "broyden", A0="zeros")
+    lo, hi = (np.asarray(b) for b in f.scene.priors.box)
+    x = (lo + hi) / 2
+    sigma = np.full(2, 0.01)
+    f.on_state(0.0, 1, x)
+    f.on_features(Features("cam", 0.0, 1, ["kappa", "theta"], np.array([-4.0, -0.2]), sigma, ""))
+    x = x + np.array([0.02 * (hi[0] - lo[0]), 0.0, 0.0, 0.0])
+    f.on_state(0.05, 2, x)
+    f.on_features(Features("cam", 0.05, 2, ["kappa", "theta"], np.array([-4.5, -0.2]), sigma, ""))
+    assert f.unknown_columns() == ["py", "pz", "pitch"]
+    f.switch("kalman")  # a fresh estimator, with no excitation record, from the learned Â
+    assert f.unknown_columns() == ["py", "pz", "pitch"]  # px stays known
+    before = f.jacobian().copy()
+    snap = f.snapshot()
+    snap["calibrations"] = ["not", "a", "map"]
+    with pytest.raises(ValueError, match="snapshot.calibrations: expected a map"):
+        f.restore(snap)
+    assert f.method == "kalman"
+    np.testing.assert_array_equal(f.jacobian(), before)

@@ -155,6 +155,8 @@ class Distributed(Estimator):
     can_place = True
     #: Most samples an exploration keeps (the oldest go first beyond it).
     EXPLORE_CAPACITY = 20_000
+    #: Most units a placement makes.
+    MAX_UNITS = 20_000
 
     def __init__(
         self,
@@ -279,7 +281,9 @@ class Distributed(Estimator):
         if shape is None:
             side = round(N ** (1.0 / self.n))
             shape = (side,) * self.n if side**self.n == N else (N,)
-        shape = tuple(check.dimension("shape", int(v)) for v in np.atleast_1d(shape))
+        shape = tuple(check.dimension("shape", int(v)) for v in np.atleast_1d(shape)[:8])
+        if int(np.prod(shape)) > self.MAX_UNITS:
+            raise ValueError(f"shape: {int(np.prod(shape))} units, more than {self.MAX_UNITS}")
         C = kohonen_centres(X / self._scale, shape, epochs=epochs, seed=seed, final_width=0.1)
         C = C * self._scale
         starts = np.array([self.jacobian_at(c) for c in C])

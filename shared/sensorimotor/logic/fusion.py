@@ -183,6 +183,7 @@ class Fusion:
             if name in self.features:
                 A0[self.features.index(name)] = row
         self.A0 = A0
+        self.A_start = A0  # what the estimator now started from (a switch hands Â over)
         # The estimator works in scaled features y / s (see FeatureSet.scale).
         self.fscale = np.asarray(fs.scale, dtype=float)
         # measurement variance per row (scaled): the owner's declared σ², 1e-4 until known
@@ -425,7 +426,7 @@ class Fusion:
             return []
         lo, hi = (np.asarray(b, dtype=float) for b in self.scene.priors.box)
         seen = np.sqrt(self.estimator.excitation())
-        blank = ~np.any(self.A0 != 0.0, axis=0)
+        blank = ~np.any(self.A_start != 0.0, axis=0)
         return [
             self.task[j]
             for j in range(self.n)
@@ -444,8 +445,10 @@ class Fusion:
         """Change method, handing over the current Â (and, for the parametric model, the
         current y); every row's next sample only records.  ValueError leaves it as it was."""
         y = None if np.isnan(self._y_latest).any() else self._y_latest * self.fscale
-        new = self._build(method, self.jacobian(), params, y=y)
+        handed = self.jacobian()
+        new = self._build(method, handed, params, y=y)
         old, self.estimator = self.method, new
+        self.A_start = handed  # its columns learned so far are not unknown again
         self.method, self.params = method, dict(params or {})
         for s in self.sensors.values():
             s.x_last = None
@@ -478,6 +481,7 @@ class Fusion:
                         f"({', '.join(self.features)} × {', '.join(self.task)})"
                     )
         self.estimator, self.A0 = self._build(self.method, A, self.params), A
+        self.A_start = A
         if A0 is not None:
             self.A0_source = "given"
         for s in self.sensors.values():
@@ -546,16 +550,23 @@ class Fusion:
         est = estimation.from_state(snap["estimator"])
         if (est.m, est.n) != (self.m, self.n):
             raise ValueError(f"snapshot: estimator is {est.m}×{est.n}, not {self.m}×{self.n}")
+        calibrations = snap.get("calibrations") or {}
+        if not isinstance(calibrations, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in calibrations.items()
+        ):
+            raise ValueError("snapshot.calibrations: expected a map of sensor id to its id")
         # The robot has moved since: no old sample is differenced with a new one.
         est.forget()
         self.estimator = est
+        self.A_start = np.array(est.jacobian_at(self.x) if self.x is not None else est.jacobian)
+        self.A_start = self.A_start * self.fscale[:, None]
         self._x_whole = None
         for s in self.sensors.values():
             s.x_last = None
         self.method = snap.get("method", est.kind)
         self.params = dict(snap.get("params") or {})
         self.updates = int(snap.get("updates", 0))
-        for k, cal in (snap.get("calibrations") or {}).items():
+        for k, cal in calibrations.items():
             self._track(k).calibration = cal
             self.sensors[k].alive = False  # until it is heard from
         self._event("restored", None, f"snapshot with {self.updates} updates")
