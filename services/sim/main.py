@@ -87,6 +87,8 @@ class Sim:
         self.seq = 0
         self.commands = 0
         self.superseded = 0  # realtime: commands dropped for a later one in the same period
+        self.busy = 0  # ground-truth queries refused over the budget
+        self._budget, self._budget_at = self.JACOBIANS_PER_S, time.monotonic()
         self.rejected = 0
         self.holding = False
         self.watchdog_trips = 0
@@ -94,10 +96,11 @@ class Sim:
         # The loops look at both every period with empty(), a cheap check where
         # get_nowait() raises.  Commands are a queue.Queue because lockstep waits on them:
         # SimpleQueue.get(timeout) blocks for good when a signal interrupts it near its
-        # deadline (CPython 3.11; a SIGTERM then never stopped the sim).  Queries are only
-        # ever taken without waiting, and SimpleQueue is the cheaper there.
-        self._commands: queue.Queue = queue.Queue()
-        self._queries: queue.SimpleQueue = queue.SimpleQueue()
+        # deadline (CPython 3.11; a SIGTERM then never stopped the sim).  Both are bounded
+        # (a flood of commands once grew the sim from 81 to 701 MB): when full, the
+        # oldest goes, counted in the endpoints' overruns.
+        self._commands: queue.Queue = queue.Queue(maxsize=1000)
+        self._queries: queue.Queue = queue.Queue(maxsize=200)
         self._reject_log = RateLimitedLog(log)
         self._state_payload = b""
         self._world_payload = b""
@@ -206,13 +209,38 @@ class Sim:
             )
 
     # ----------------------------------------------------------- queries
+    #: Queries served per loop iteration (the rest wait for the next), and the ground
+    #: truth's budget per wall second: each costs 2n twin periods, and 6 000 of them once
+    #: stalled the sim into its watchdog.
+    QUERIES_PER_TURN, JACOBIANS_PER_S = 8, 20.0
+
     def serve_queries(self) -> None:
-        while not self._queries.empty():
-            what, query = self._queries.get_nowait()
+        for _ in range(self.QUERIES_PER_TURN):
+            try:
+                what, query = self._queries.get_nowait()
+            except queue.Empty:
+                return
             if what == "jacobian":
+                now = time.monotonic()
+                # a token bucket: JACOBIANS_PER_S a second, bursts of as many
+                self._budget = min(
+                    self.JACOBIANS_PER_S,
+                    self._budget + (now - self._budget_at) * self.JACOBIANS_PER_S,
+                )
+                self._budget_at = now
+                if self._budget < 1.0:
+                    answer(query, self.keys.sim_jacobian, self._busy, log)
+                    continue
+                self._budget -= 1.0
                 answer(query, self.keys.sim_jacobian, self._jacobian_reply, log)
             else:
                 answer(query, self.keys.sim_control, lambda q=query: self._control(q), log)
+
+    def _busy(self) -> dict:
+        self.busy += 1
+        raise ValueError(
+            f"sim/jacobian: busy (at most {self.JACOBIANS_PER_S:g} a second); ask again later"
+        )
 
     def _jacobian_reply(self) -> dict:
         sc = self.scene
@@ -269,6 +297,8 @@ class Sim:
                 "holding": self.holding,
                 "watchdog_trips": self.watchdog_trips,
                 "superseded": self.superseded,
+                "overruns": self.ep.overruns,
+                "busy": self.busy,
                 "instabilities": self.scene.instabilities,
                 "params": dict(self.scene.params),
             }

@@ -244,3 +244,54 @@ def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_a
     ok, loaded = control({"op": "load", "path": "other.msgpack"})
     assert ok and loaded["op"] == "load"
     assert "estimator" in alive(procs)
+
+
+def rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise LookupError("no VmRSS")
+
+
+def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
+    """5 s of commands (absurd: refused) and ground-truth queries as fast as a client can
+    send: the sim's queues are bounded (the oldest dropped, counted), its RSS stays
+    within 100 MB of where it started, and it steps again after."""
+    procs.start("sim", "--scene", "beam", "--mode", "lockstep")
+    procs.connect()
+    procs.wait_alive("sim")
+    pid = procs.procs["sim"].pid
+    status(procs)
+    before = rss_mb(pid)
+    bad = encode("command", t=0.0, seq=1, source="evil", u=np.array([0.0, 0.0, 50.0, 0.0]))
+    key = procs.key("robot/command")
+    end, sent = time.monotonic() + 5.0, 0
+    while time.monotonic() < end:
+        for _ in range(200):
+            procs.client.put(key, bad)
+        procs.client.get(procs.key("sim/jacobian"), timeout=0.01)
+        sent += 200
+    peak = rss_mb(pid)
+    st = wait_for(lambda: answered(procs), 30, "the sim answering")
+    assert peak - before < 100, (before, peak)
+    assert st["rejected"] + st["overruns"] >= 0.5 * sent, (sent, st)
+    command = encode("command", t=0.0, seq=2, source="ok", u=np.array([0.001, 0.0, 0.0, 0.0]))
+    c0 = status(procs)["commands"]
+    procs.client.put(key, command)
+    wait_for(lambda: status(procs)["commands"] == c0 + 1, 10, "a good command applied")
+    print(f"flood: {sent} commands in 5 s, sim RSS {before:.0f} → {peak:.0f} MB, {st}")
+
+
+def status(procs) -> dict:
+    ok, st = procs.query("sim/control?format=json", json.dumps({"op": "status"}), timeout=5.0)
+    assert ok, st
+    return st
+
+
+def answered(procs) -> dict | None:
+    """The sim's status, or None while it does not answer (still draining a flood)."""
+    try:
+        ok, st = procs.query("sim/control?format=json", json.dumps({"op": "status"}), 2.0)
+    except NoReply:
+        return None
+    return st if ok else None

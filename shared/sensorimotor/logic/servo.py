@@ -11,8 +11,9 @@ Status, as ``controller/state`` reports it:
 
 - ``converging``: acting;
 - ``converged``: ‖y − y*‖ ≤ ``converged_fraction`` · ‖e₀‖ (e₀: the error when the target
-  was set), still acting (the law's own u is then small); it stays converged until the
-  error exceeds twice that;
+  was set), or within ``NOISE_FLOOR`` × the features' declared ‖σ‖ (a target set where
+  the robot nearly stands is reached when the error is noise), still acting (the law's
+  own u is then small); it stays converged until the error exceeds twice that;
 - ``holding``: a feature the target needs is lost (its sensor said so, or went), or
   there is no usable Jacobian: u = 0;
 - ``recovering``: a feature has been lost (by its sensor's own account, not because the
@@ -80,6 +81,8 @@ _D = defaults.CONTROLLER
 #: Bounds of the gains: λ beyond 2 overshoots even with the true Jacobian; a damping of
 #: 1e300 or a limit of 1e-300 gave u = 0 while the status said converging.
 GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
+#: ‖y − y*‖ within this many times the features' declared noise (‖σ‖) is converged too.
+NOISE_FLOOR = 3.0
 #: Actions without progress towards a tour's waypoint before it is skipped.
 TOUR_PATIENCE = 20
 #: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
@@ -94,6 +97,7 @@ class Latest:
     state_seq: int
     sensor: str
     reason: str | None = None
+    sigma: float = 0.0  # the sensor's declared σ of it
 
 
 class Servo:
@@ -410,7 +414,10 @@ class Servo:
         now = self.clock()
         for k, name in enumerate(fs.names):
             v = None if fs.y is None else float(fs.y[k])
-            self.latest[name] = Latest(v, now, float(fs.t), int(fs.state_seq), fs.sensor, fs.reason)
+            sigma = float(fs.sigma[k]) if k < len(fs.sigma) else 0.0
+            self.latest[name] = Latest(
+                v, now, float(fs.t), int(fs.state_seq), fs.sensor, fs.reason, sigma
+            )
 
     def on_sensor_gone(self, sensor: str) -> None:
         """Liveliness: a sensor's features are lost at once (not after a timeout)."""
@@ -559,7 +566,10 @@ class Servo:
         norm = float(np.linalg.norm(e))
         # converged below the fraction; converging again only above twice it (hysteresis,
         # so that noise at the threshold does not flap the status)
-        bound = self.converged_fraction * max(self.e0_norm, 1e-300)
+        # ... or within the sensors' noise: a target set near where the robot stands
+        # (e₀ itself of the order of σ) is reached when ‖e‖ is noise, not 5% of it
+        noise = float(np.sqrt(sum(self.latest[n].sigma ** 2 for n in self.features)))
+        bound = max(self.converged_fraction * max(self.e0_norm, 1e-300), NOISE_FLOOR * noise)
         done = norm <= (2.0 * bound if self.status == "converged" else bound)
         if self._pinned(norm, done):
             return self._probe(at)

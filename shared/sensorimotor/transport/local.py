@@ -139,7 +139,10 @@ class LocalStack:
         except (UnicodeDecodeError, json.JSONDecodeError):
             import msgpack
 
-            body = msgpack.unpackb(raw, raw=False)
+            try:
+                body = msgpack.unpackb(raw, raw=False)
+            except Exception:  # a router's own error reply (a timeout): plain text
+                body = {"error": raw.decode(errors="replace")}
         return r.ok is not None, body
 
     def output(self) -> str:

@@ -44,18 +44,26 @@ class Endpoints:
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
 
-    def _put(self, tag: str, item) -> None:
-        try:
-            self.queue.put_nowait((tag, item))
-        except queue.Full:
-            self.overruns += 1  # the loop is behind: drop the newest, count it
+    def _put(self, q: queue.Queue, entry) -> None:
+        """Never blocks (a Zenoh callback): when the loop is behind and ``q`` is full,
+        the oldest entry goes, and is counted in ``overruns`` (a flood cannot grow the
+        service without bound; the newest input is the one worth acting on)."""
+        while True:
+            try:
+                q.put_nowait(entry)
+                return
+            except queue.Full:
+                try:
+                    q.get_nowait()
+                    self.overruns += 1
+                except queue.Empty:
+                    pass
 
     def _sink(self, tag: str, into) -> Callable[[Any], None]:
-        """The callback: (tag, item) onto the shared queue, or onto ``into``, a queue of
-        the service's own (the sim waits on its commands alone)."""
-        if into is None:
-            return lambda item: self._put(tag, item)
-        return lambda item: into.put((tag, item))
+        """The callback: (tag, item) onto the shared queue, or onto ``into``, a bounded
+        queue of the service's own (the sim waits on its commands alone)."""
+        q = self.queue if into is None else into
+        return lambda item: self._put(q, (tag, item))
 
     def subscribe(self, key: str, tag: str, into=None) -> None:
         self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into)))
@@ -68,7 +76,7 @@ class Endpoints:
         or DELETE (gone); with ``history``, the tokens alive now arrive first."""
         self._declared.append(
             self.session.liveliness().declare_subscriber(
-                key, lambda sample: self._put(tag, sample), history=history
+                key, lambda sample: self._put(self.queue, (tag, sample)), history=history
             )
         )
 
@@ -76,7 +84,9 @@ class Endpoints:
         """A query whose replies arrive on the queue as (tag, (context, reply)): the loop
         never blocks on the network."""
         self.session.get(
-            key, handler=lambda reply: self._put(tag, (context, reply)), timeout=timeout
+            key,
+            handler=lambda reply: self._put(self.queue, (tag, (context, reply))),
+            timeout=timeout,
         )
 
     def token(self, key: str) -> None:
