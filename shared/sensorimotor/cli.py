@@ -165,6 +165,44 @@ class Stack:
         )
 
 
+class Restarts:
+    """When to restart each service that exited: after 1 s, doubling to at most 30 s
+    while it keeps exiting, back to 1 s once it has run for a minute (as compose's
+    ``restart: unless-stopped`` does, with its backoff)."""
+
+    FIRST, LONGEST, STEADY = 1.0, 30.0, 60.0
+
+    def __init__(self, clock=time.monotonic):
+        self.clock = clock
+        self.count: dict[str, int] = {}
+        self._wait: dict[str, float] = {}
+        self._started: dict[str, float] = {}
+        self._at: dict[str, float] = {}
+
+    def exited(self, name: str) -> float:
+        """Record an exit; the seconds until the restart."""
+        now = self.clock()
+        ran = now - self._started.get(name, float("-inf"))
+        wait = (
+            self.FIRST
+            if ran >= self.STEADY
+            else min(self.LONGEST, 2.0 * self._wait.get(name, self.FIRST / 2.0))
+        )
+        self._wait[name] = wait
+        self.count[name] = self.count.get(name, 0) + 1
+        self._at[name] = now + wait
+        return wait
+
+    def due(self) -> list[str]:
+        """The services whose restart is due now (each is then taken as started)."""
+        now = self.clock()
+        names = [n for n, at in self._at.items() if at <= now]
+        for n in names:
+            del self._at[n]
+            self._started[n] = now
+        return names
+
+
 def _signal(proc: subprocess.Popen, sig: int) -> None:
     if proc.poll() is None:
         try:
@@ -278,30 +316,39 @@ def cmd_up(a: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
+    arguments: dict[str, list[str]] = {}
     try:
         if not a.no_router:
-            stack.start("router", ["--listen", a.router, "--robot", a.robot])
+            arguments["router"] = ["--listen", a.router, "--robot", a.robot]
+            stack.start("router", arguments["router"])
             if not wait_for_port(host, port, 15.0):
                 print(f"sensorimotor up: the router did not listen on {a.router}", file=sys.stderr)
                 return 1
         common = ["--robot", a.robot, "--connect", a.router]
         for name in wanted:
-            stack.start(name, [*common, "--scene", a.scene, *per_service.get(name, [])])
+            arguments[name] = [*common, "--scene", a.scene, *per_service.get(name, [])]
+            stack.start(name, arguments[name])
         print(
             f"[up] running {', '.join(['router'] * (not a.no_router) + wanted)} for robot "
             f"{a.robot!r}, scene {a.scene}, {a.mode}; Ctrl-C stops everything",
             flush=True,
         )
+        restarts = Restarts()
         while not stopping.wait(0.5):
-            dead = stack.poll()
-            if any(n == "router" for n, _ in dead):
-                print("[up] the router exited: stopping the stack", flush=True)
-                code = 1
-                break
-            for name, rc in dead:
-                print(f"[up] {name} exited with code {rc}", flush=True)
+            for name, rc in stack.poll():
                 stack.procs = [(n, p) for n, p in stack.procs if n != name]
-                code = code or (rc if rc else 0)
+                if a.no_restart or rc == 2:  # 2: bad settings, which a restart repeats
+                    print(f"[up] {name} exited with code {rc}; not restarted", flush=True)
+                    code = code or (rc if rc else 0)
+                    continue
+                wait = restarts.exited(name)
+                print(
+                    f"[up] {name} exited with code {rc}; restarting it in {wait:g} s "
+                    f"(restart {restarts.count[name]})",
+                    flush=True,
+                )
+            for name in restarts.due():
+                stack.start(name, arguments[name])
     finally:
         stack.stop()
         for s, h in old.items():
@@ -537,6 +584,11 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint")
     up.add_argument("--no-router", action="store_true", help="use a router that already runs")
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
+    up.add_argument(
+        "--no-restart",
+        action="store_true",
+        help="leave a service that exits down (by default it is restarted, with a backoff)",
+    )
 
     st = sub.add_parser("status", help="what runs, the controller's error, the estimate")
     _bus_arguments(st)

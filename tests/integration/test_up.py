@@ -40,15 +40,21 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-def test_up_starts_the_stack_and_ctrl_c_stops_everything(port):
+def _up_beam(port: int, robot: str):
+    """``sensorimotor up`` of the beam's stack: its endpoint, services and process."""
     endpoint = f"tcp/127.0.0.1:{port}"
     expected = {"router"} | {s for s in scene_services("beam") if s in available_services()}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "uptest", "--router", endpoint],
+        [sys.executable, "-m", "sensorimotor.cli", "up", "--robot", robot, "--router", endpoint],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
+    return endpoint, expected, proc
+
+
+def test_up_starts_the_stack_and_ctrl_c_stops_everything(port):
+    endpoint, expected, proc = _up_beam(port, "uptest")
     try:
         assert alive(endpoint, "uptest", expected) == expected
         children = _children(proc.pid)
@@ -204,3 +210,55 @@ def test_up_honours_sensorimotor_scene(port):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=30)
+
+
+def _child_running(parent: int, module: str) -> int | None:
+    for pid in _children(parent):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if module.encode() in cmd:
+            return pid
+    return None
+
+
+def test_up_restarts_a_service_and_the_router_that_die(port):
+    """SIGKILL the estimator, then the router: up says so, restarts each after its
+    backoff, and the stack is whole again (the others reconnect to the new router)."""
+    endpoint, expected, proc = _up_beam(port, "rs")
+    try:
+        assert alive(endpoint, "rs", expected) == expected
+        for module in ("services.estimator.main", "services.router.main"):
+            pid = _child_running(proc.pid, module)
+            assert pid is not None, module
+            os.kill(pid, signal.SIGKILL)
+            deadline = time.monotonic() + 30
+            while _child_running(proc.pid, module) in (None, pid):
+                assert time.monotonic() < deadline, f"{module} not restarted"
+                time.sleep(0.2)
+            assert alive(endpoint, "rs", expected, timeout=40) == expected
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "[up] estimator exited with code -9; restarting it in 1 s (restart 1)" in out, out
+    assert "[up] router exited with code -9; restarting it in 1 s (restart 1)" in out, out
+    assert proc.returncode == 0, out[-3000:]
+
+
+def test_restarts_back_off_while_a_service_keeps_exiting_and_reset_once_it_runs():
+    from sensorimotor.cli import Restarts
+
+    now = [0.0]
+    r = Restarts(clock=lambda: now[0])
+    waits = []
+    for _ in range(7):
+        waits.append(r.exited("sim"))
+        now[0] += waits[-1]
+        assert r.due() == ["sim"]
+        now[0] += 0.5  # it dies again at once
+    assert waits == [1.0, 2.0, 4.0, 8.0, 16.0, 30.0, 30.0]
+    now[0] += 61.0  # ran a minute: the next exit is restarted quickly again
+    assert r.exited("sim") == 1.0 and r.count["sim"] == 8
