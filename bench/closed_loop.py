@@ -176,6 +176,8 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
                 if len(states) > seen:
                     seen = len(states)
                     r = next(iter(s.session.get(s.key("sim/jacobian"), timeout=5.0))).ok
+                    if r is None:  # busy or gone: ask again at the next state
+                        continue
                     J = decode_jacobian(r.payload.to_bytes())
                     k += 1
                     pub.put(

@@ -209,9 +209,10 @@ class Sim:
             )
 
     # ----------------------------------------------------------- queries
-    #: Queries served per loop iteration (the rest wait for the next), and the ground
-    #: truth's budget per wall second: each costs 2n twin periods, and 6 000 of them once
-    #: stalled the sim into its watchdog.
+    #: Queries served per loop iteration (the rest wait for the next), and, in realtime,
+    #: the ground truth's budget per wall second: each costs 2n twin periods, and 6 000
+    #: of them once stalled the sim into its watchdog.  (In lockstep time waits for the
+    #: loop, and an oracle asks once a state.)
     QUERIES_PER_TURN, JACOBIANS_PER_S = 8, 20.0
 
     def serve_queries(self) -> None:
@@ -228,10 +229,10 @@ class Sim:
                     self._budget + (now - self._budget_at) * self.JACOBIANS_PER_S,
                 )
                 self._budget_at = now
-                if self._budget < 1.0:
+                if self._budget < 1.0 and self.settings.mode == "realtime":
                     answer(query, self.keys.sim_jacobian, self._busy, log)
                     continue
-                self._budget -= 1.0
+                self._budget = max(0.0, self._budget - 1.0)
                 answer(query, self.keys.sim_jacobian, self._jacobian_reply, log)
             else:
                 answer(query, self.keys.sim_control, lambda q=query: self._control(q), log)

@@ -327,6 +327,7 @@ class Servo:
                 out[j] = np.clip(p[j] + (1.0 if up else -1.0) * amplitude * w[j], lo[j], hi[j])
                 waypoints += [(out, k, f"probing {self.task[j]}"), (p, k, "back")]
         waypoints.append((keys[0], 0, "returning"))
+        self._probe_back = None  # the tour starts where the robot stands, and ends there
         self._tour = {
             "waypoints": waypoints,
             "index": 0,
