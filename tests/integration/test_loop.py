@@ -110,8 +110,10 @@ def test_ultrasound_reaches_the_default_and_a_json_target(procs):
     # slice (±3 mm): μ is lost, the controller holds, then goes back to the last pose
     # where every feature was measured, and the loop converges again.  (In realtime the
     # sim applies the latest command of each period: the jog must outlast the
-    # controller's own commands in some of them, so it is repeated until μ is lost.)
-    jog = np.array([0.0, 0.001, 0.0, 0.0, 0.0, 0.0])
+    # controller's own commands in some of them, so it is repeated until μ is lost.  A
+    # whole 5 mm each: 1 mm jogs walked the probe to the slice's edge, where the last
+    # pose with every feature measured was itself about to lose μ.)
+    jog = np.array([0.0, 0.005, 0.0, 0.0, 0.0, 0.0])
     deadline = time.monotonic() + 10.0
     while "out of the slice" not in (state(procs)["reason"] or ""):
         assert time.monotonic() < deadline, "the jog never took the inclusion out of view"
