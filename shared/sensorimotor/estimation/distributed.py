@@ -43,7 +43,7 @@ import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor.estimation.base import Estimator, Update, readonly
-from sensorimotor.estimation.instantaneous import RELATIVE_MIN_STEP
+from sensorimotor.estimation.instantaneous import step_floor
 
 SOLVERS = ("gradient", "lstsq")
 
@@ -105,6 +105,13 @@ def kohonen_centres(
             C += eps * g[:, None] * (x - C)
             t += 1
     return C
+
+
+def _spacing(C: np.ndarray, scale: np.ndarray) -> float:
+    """The median distance from each centre to its nearest, in units of ``scale``."""
+    d2 = (((C[:, None] - C[None]) / scale) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    return float(np.median(np.sqrt(d2.min(1))))
 
 
 class Distributed(Estimator):
@@ -187,12 +194,7 @@ class Distributed(Estimator):
         self._sigma_given = sigma is not None
         self._explored: deque | None = None  # samples kept while exploring
         if sigma is None:
-            if N > 1:
-                d2 = (((C[:, None] - C[None]) / w) ** 2).sum(-1)
-                np.fill_diagonal(d2, np.inf)
-                sigma = float(np.median(np.sqrt(d2.min(1))))
-            else:
-                sigma = 1.0
+            sigma = _spacing(C, w) if N > 1 else 1.0
         self.sigma = check.scalar("sigma", sigma, strict=True)
         self.rate = check.scalar("rate", rate, strict=True)
         self.combined = bool(combined)
@@ -292,9 +294,7 @@ class Distributed(Estimator):
         if not self._sigma_given and N > 1:
             # Half the spacing: a unit is fitted to its own pose's observations, which the
             # probes excite in every direction, more than to its neighbours'.
-            d2 = (((C[:, None] - C[None]) / self._scale) ** 2).sum(-1)
-            np.fill_diagonal(d2, np.inf)
-            self.sigma = 0.5 * float(np.median(np.sqrt(d2.min(1))))
+            self.sigma = 0.5 * _spacing(C, self._scale)
         self._units = starts
         self._M = np.zeros((N, self.n, self.n))
         self._B = np.zeros((N, self.m, self.n))
@@ -307,10 +307,7 @@ class Distributed(Estimator):
             # each unit at the minimiser of its Wˡ over every kept sample, whatever the
             # solver (one pass of gradient steps would leave it near its start):
             # Âˡ = (Bˡ + ρ Sˡ)(Mˡ + ρI)⁻¹, with the ridge towards its start Sˡ
-            rho = self.ridge * float(self._mean_uu)
-            Mr = self._M + rho * np.eye(self.n)
-            Br = self._B + rho * starts
-            self._units = np.linalg.solve(Mr, Br.transpose(0, 2, 1)).transpose(0, 2, 1)
+            self._units = self._ridge_minimiser(self._M, self._B, starts)
         if not all(np.isfinite(a).all() for a in (self._M, self._B, self._units)):
             raise ValueError("explore: the kept samples overflow the units' statistics")
         return {
@@ -332,12 +329,7 @@ class Distributed(Estimator):
         u = U[0]
         self._x = x
         uu = float(u @ u)
-        floor = (
-            RELATIVE_MIN_STEP * RELATIVE_MIN_STEP * float(self._mean_uu)
-            if self.min_step is None
-            else self.min_step * self.min_step
-        )
-        if uu <= floor:
+        if uu <= step_floor(self.min_step, self._mean_uu):
             # Carried into the next motion; but no motion at all carries nothing: what
             # changed while the robot stood still was not its doing (a beam settling
             # after a sharp move), and the next secant starts from the newest y.
@@ -413,11 +405,15 @@ class Distributed(Estimator):
             tr = np.trace(M, axis1=1, axis2=2)[:, None, None]
             self._units[live] = A - (self.rate / tr) * grad
         else:
-            # argmin Wˡ + ρ/2 ‖Âˡ − A0‖²:   Âˡ = (Bˡ + ρ A0)(Mˡ + ρI)⁻¹
-            rho = self.ridge * self._mean_uu
-            Mr = M + rho * np.eye(self.n)
-            Br = B + rho * self._A0
-            self._units[live] = np.linalg.solve(Mr, Br.transpose(0, 2, 1)).transpose(0, 2, 1)
+            self._units[live] = self._ridge_minimiser(M, B, self._A0)
+
+    def _ridge_minimiser(self, M: np.ndarray, B: np.ndarray, towards) -> np.ndarray:
+        """argmin Wˡ + ρ/2 ‖Âˡ − Tˡ‖² for statistics M (k, n, n), B (k, m, n):
+        Âˡ = (Bˡ + ρ Tˡ)(Mˡ + ρI)⁻¹, ρ = ``ridge`` × the mean uᵀu."""
+        rho = self.ridge * float(self._mean_uu)
+        Mr = M + rho * np.eye(self.n)
+        Br = B + rho * towards
+        return np.linalg.solve(Mr, Br.transpose(0, 2, 1)).transpose(0, 2, 1)
 
     _ARRAYS = (*Estimator._ARRAYS, "_centres", "_units", "_M", "_B", "_mean_uu", "_x")
 

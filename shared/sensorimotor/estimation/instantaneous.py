@@ -33,6 +33,14 @@ RELATIVE_MIN_STEP = 0.05
 STEP_AVERAGE = 0.1
 
 
+def step_floor(min_step: float | None, mean_uu) -> float:
+    """The smallest uᵀu an estimator learns from: ``min_step``², or, with ``min_step``
+    None, (``RELATIVE_MIN_STEP`` ū)² for the mean squared motion ū² learned from."""
+    if min_step is not None:
+        return min_step * min_step
+    return RELATIVE_MIN_STEP * RELATIVE_MIN_STEP * float(mean_uu)
+
+
 class _Secant(Estimator):
     """Shared by the estimators that learn one global Â from secants (u, δ)."""
 
@@ -43,12 +51,6 @@ class _Secant(Estimator):
         self.min_step = None if min_step is None else check.scalar("min_step", min_step)
         # ū², the mean squared motion learned from (0 before the first).
         self._uu_mean = np.zeros(())
-
-    def _floor(self) -> float:
-        """The smallest uᵀu learned from: min_step², or (RELATIVE_MIN_STEP ū)²."""
-        if self.min_step is not None:
-            return self.min_step * self.min_step
-        return RELATIVE_MIN_STEP * RELATIVE_MIN_STEP * float(self._uu_mean)
 
     @property
     def jacobian(self) -> np.ndarray:
@@ -70,7 +72,7 @@ class _Secant(Estimator):
         uu = np.einsum("ij,ij->i", U, U)
         # Innovation δ − Â u, per row.
         e = delta - np.einsum("ij,ij->i", self._A[r], U)
-        ok = uu > self._floor()
+        ok = uu > step_floor(self.min_step, self._uu_mean)
         with np.errstate(over="ignore", invalid="ignore"):
             step = self._gain_rows(np.where(ok, uu, 1.0))[:, None] * e[:, None] * U
             finite = np.isfinite(step).all() and np.isfinite(self._A[r] + step).all()

@@ -323,8 +323,7 @@ class Servo:
             waypoints.append((p, k, "moving"))
             for j in range(self.n):
                 out = p.copy()
-                up = hi[j] - p[j] >= p[j] - lo[j]  # towards the farther bound
-                out[j] = np.clip(p[j] + (1.0 if up else -1.0) * amplitude * w[j], lo[j], hi[j])
+                out[j] += _inwards(p, j, amplitude * w[j], lo, hi)
                 waypoints += [(out, k, f"probing {self.task[j]}"), (p, k, "back")]
         waypoints.append((keys[0], 0, "returning"))
         self._probe_back = None  # the tour starts where the robot stands, and ends there
@@ -684,10 +683,7 @@ class Servo:
         u = np.zeros(self.n)
         if self.bounds is not None and self.x is not None:
             lo, hi = self.bounds
-            # inwards: towards the farther bound, and never past it
-            up = hi[j] - self.x[j] >= self.x[j] - lo[j]
-            room = (hi[j] - self.x[j]) if up else (self.x[j] - lo[j])
-            u[j] = min(step * (hi[j] - lo[j]), max(room, 0.0)) * (1.0 if up else -1.0)
+            u[j] = _inwards(self.x, j, step * (hi[j] - lo[j]), lo, hi)
         else:
             u[j] = step
         if self.x is not None:
@@ -741,6 +737,14 @@ class Servo:
             },
             "counts": dict(self.counts),
         }
+
+
+def _inwards(x: np.ndarray, j: int, size: float, lo: np.ndarray, hi: np.ndarray) -> float:
+    """A step of ``size`` along coordinate j from x, towards its farther bound and never
+    past it (signed)."""
+    up = hi[j] - x[j] >= x[j] - lo[j]
+    room = (hi[j] - x[j]) if up else (x[j] - lo[j])
+    return min(size, max(room, 0.0)) * (1.0 if up else -1.0)
 
 
 def _positive(name: str, value, zero: bool = False) -> float:
