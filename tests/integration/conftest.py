@@ -10,7 +10,7 @@ from sensorimotor.transport.local import ROOT, LocalStack, NoReply, wait_for
 
 Procs = LocalStack  # the tests' name for it
 
-__all__ = ["ROOT", "Procs", "converged", "wait_for"]
+__all__ = ["ROOT", "Procs", "converged", "sim_answered", "sim_status", "wait_for"]
 
 
 @pytest.fixture
@@ -42,3 +42,20 @@ def converged(procs, timeout: float = 60.0, fraction: float = 0.05, context=lamb
             time.sleep(0.3)
         time.sleep(0.2)
     raise AssertionError(f"not converged in {timeout} s: ratios {recent}; last {st}; {context()}")
+
+
+def sim_status(procs, timeout: float = 10.0) -> dict:
+    """The sim's ``status`` reply (it must answer)."""
+    import json
+
+    ok, st = procs.query("sim/control?format=json", json.dumps({"op": "status"}), timeout)
+    assert ok, st
+    return st
+
+
+def sim_answered(procs, timeout: float = 2.0) -> dict | None:
+    """The sim's status, or None while it does not answer (draining a flood, say)."""
+    try:
+        return sim_status(procs, timeout)
+    except (NoReply, AssertionError):
+        return None

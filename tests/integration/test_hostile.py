@@ -16,6 +16,7 @@ import pytest
 
 from sensorimotor.messages import SCHEMA_VERSION, encode
 from sensorimotor.transport.local import LocalStack, NoReply, wait_for
+from tests.integration.conftest import sim_answered, sim_status
 
 pytestmark = pytest.mark.integration
 
@@ -123,11 +124,6 @@ def generated(rng: np.random.Generator, kind: str) -> bytes:
     return msgpack.packb(body)
 
 
-def alive(stack: LocalStack) -> set[str]:
-    replies = stack.client.liveliness().get(stack.key("alive/*"), timeout=2.0)
-    return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
-
-
 def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
     stack = LocalStack("hx" + str(abs(hash(request.node.nodeid)) % 10**6), quiet=True)
     try:
@@ -175,7 +171,7 @@ def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
                 except NoReply:
                     pass
         time.sleep(1.0)
-        assert set(SERVICES) - {"router"} <= alive(stack), stack.output()
+        stack.wait_alive(*SERVICES[1:], timeout=5.0)  # every token still held
         for name, proc in stack.procs.items():
             assert proc.poll() is None, f"{name} exited: {stack.output()}"
         # Still answering, and still acting: the controller's commands keep the sim
@@ -199,12 +195,6 @@ def controller(stack):
 
 def estimator(stack):
     return stack.query("estimator/state?format=json", timeout=5.0)[1]
-
-
-def sim_status(stack):
-    ok, st = stack.query("sim/control?format=json", json.dumps({"op": "status"}), timeout=5.0)
-    assert ok, st
-    return st
 
 
 def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_aside(
@@ -243,7 +233,8 @@ def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_a
     assert ok and (folder / "other.msgpack").is_file()
     ok, loaded = control({"op": "load", "path": "other.msgpack"})
     assert ok and loaded["op"] == "load"
-    assert "estimator" in alive(procs)
+    procs.wait_alive("estimator", timeout=5.0)
+    assert procs.procs["estimator"].poll() is None
 
 
 def rss_mb(pid: int) -> float:
@@ -261,7 +252,7 @@ def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
     procs.connect()
     procs.wait_alive("sim")
     pid = procs.procs["sim"].pid
-    status(procs)
+    sim_status(procs)
     before = rss_mb(pid)
     bad = encode("command", t=0.0, seq=1, source="evil", u=np.array([0.0, 0.0, 50.0, 0.0]))
     key = procs.key("robot/command")
@@ -272,26 +263,11 @@ def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
         procs.client.get(procs.key("sim/jacobian"), timeout=0.01)
         sent += 200
     peak = rss_mb(pid)
-    st = wait_for(lambda: answered(procs), 30, "the sim answering")
+    st = wait_for(lambda: sim_answered(procs), 30, "the sim answering")
     assert peak - before < 100, (before, peak)
     assert st["rejected"] + st["overruns"] >= 0.5 * sent, (sent, st)
     command = encode("command", t=0.0, seq=2, source="ok", u=np.array([0.001, 0.0, 0.0, 0.0]))
-    c0 = status(procs)["commands"]
+    c0 = sim_status(procs)["commands"]
     procs.client.put(key, command)
-    wait_for(lambda: status(procs)["commands"] == c0 + 1, 10, "a good command applied")
+    wait_for(lambda: sim_status(procs)["commands"] == c0 + 1, 10, "a good command applied")
     print(f"flood: {sent} commands in 5 s, sim RSS {before:.0f} → {peak:.0f} MB, {st}")
-
-
-def status(procs) -> dict:
-    ok, st = procs.query("sim/control?format=json", json.dumps({"op": "status"}), timeout=5.0)
-    assert ok, st
-    return st
-
-
-def answered(procs) -> dict | None:
-    """The sim's status, or None while it does not answer (still draining a flood)."""
-    try:
-        ok, st = procs.query("sim/control?format=json", json.dumps({"op": "status"}), 2.0)
-    except NoReply:
-        return None
-    return st if ok else None

@@ -12,7 +12,7 @@ import pytest
 
 from sensorimotor.messages import SCHEMA_VERSION, decode, encode
 from sensorimotor.scenes import BeamScene
-from tests.integration.conftest import ROOT, wait_for
+from tests.integration.conftest import ROOT, sim_status, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -117,7 +117,7 @@ def test_bad_commands_are_rejected_counted_and_the_robot_holds(beam, payload):
     procs, log = beam
     s0 = log.last
     procs.client.put(procs.key("robot/command"), payload)
-    wait_for(lambda: status(procs)["rejected"] == 1, what="the rejection counted")
+    wait_for(lambda: sim_status(procs)["rejected"] == 1, what="the rejection counted")
     assert all(s.seq == s0.seq for s in log.states if s.seq >= s0.seq)  # no new state
     np.testing.assert_array_equal(log.last["x_target"], s0["x_target"])
     command(procs, [0.001, 0, 0, 0])  # and the service still works
@@ -183,12 +183,6 @@ def test_control_reset_set_and_errors(beam):
     assert ok and status["rejected"] == 0 and status["params"]["stiffness"] == 4.0
 
 
-def status(procs) -> dict:
-    ok, out = procs.query("sim/control?format=json", json.dumps({"op": "status"}))
-    assert ok, out
-    return out
-
-
 def test_a_bad_perturbation_is_refused_and_the_sim_carries_on(beam):
     procs, log = beam
     for req, match in (
@@ -201,7 +195,7 @@ def test_a_bad_perturbation_is_refused_and_the_sim_carries_on(beam):
     s0 = log.last
     command(procs, [0.001, 0, 0, 0])
     assert log.next_after(s0.seq)["commands"] == s0["commands"] + 1
-    assert status(procs)["instabilities"] == 0
+    assert sim_status(procs)["instabilities"] == 0
 
 
 def test_in_realtime_a_burst_of_commands_moves_the_robot_one_step_per_period(procs):
@@ -220,11 +214,11 @@ def test_in_realtime_a_burst_of_commands_moves_the_robot_one_step_per_period(pro
         start = len(log.states)
         for k in range(100):
             command(procs, step * np.array([1, 0, -1, 0, 0, 0]) * (1 if k % 2 else 0.5), seq=k)
-        wait_for(lambda: status(procs)["commands"] >= 1, what="commands applied")
+        wait_for(lambda: sim_status(procs)["commands"] >= 1, what="commands applied")
         wait_for(lambda: len(log.states) > start + 20, what="20 more periods")
         X = np.array([s["x_target"] for s in log.states[start - 1 :]])
         worst = np.max(np.abs(np.diff(X, axis=0)) / step)
-        st = status(procs)
+        st = sim_status(procs)
         assert worst <= 1.0 + 1e-9, worst
         assert st["commands"] + st["superseded"] == 100 and st["superseded"] > 0
     finally:
