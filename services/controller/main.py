@@ -133,10 +133,10 @@ class ControllerService:
         self.seq = 0
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0}
         self._bad = RateLimitedLog(log)
-        # (state seq, its sim time, since, mode)
-        self._pending: tuple[int, float, float, str] | None = None
+        # (seq, sim time, wall time, mode, the sim's rejected count) of the state to act on
+        self._pending: tuple[int, float, float, str, int] | None = None
         self._acted_seq = -1
-        self._acted_rejected = self._pending_rejected = 0  # the sim's count at that state
+        self._acted_rejected = 0  # the sim's rejected count at the state acted on
         self._last_status = None
 
     def declare(self) -> None:
@@ -185,8 +185,7 @@ class ControllerService:
         # state would ever come, so the controller acts on it again.
         again = msg.seq == self._acted_seq and msg["rejected"] > self._acted_rejected
         if msg.seq > self._acted_seq or again:
-            self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"])
-            self._pending_rejected = msg["rejected"]
+            self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"], msg["rejected"])
             try:
                 self.servo.on_state(msg["x_target"], msg["x_min"], msg["x_max"])
             except INPUT_ERRORS as exc:
@@ -252,7 +251,7 @@ class ControllerService:
     def maybe_act(self) -> None:
         if self._pending is None:
             return
-        seq, t, since, mode = self._pending
+        seq, t, since, mode, rejected = self._pending
         if not self.servo.features_seen_since(seq):
             wait = (
                 self.settings.lockstep_wait if mode == "lockstep" else self.settings.realtime_wait
@@ -260,7 +259,7 @@ class ControllerService:
             if time.monotonic() - since < wait:
                 return
         self._pending = None
-        self._acted_seq, self._acted_rejected = seq, self._pending_rejected
+        self._acted_seq, self._acted_rejected = seq, rejected
         u, status = self.servo.action()
         self.seq += 1
         self._pub.put(encode("command", t=t, seq=self.seq, source="controller", u=u))
