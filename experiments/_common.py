@@ -1,0 +1,240 @@
+"""What every experiment shares: seeds, statistics, convergence, figures and results.
+
+The method, one rule each (docs/results.md states them too):
+
+- **Seeds.** Anything tuned is tuned on :data:`TUNE_SEEDS` and reported on
+  :data:`REPORT_SEEDS`, never the same ones.  Spreads are medians with the interquartile
+  range over the report seeds (20 of them; ``--quick`` runs 3, a smoke run).
+- **Convergence** is :func:`settled`: the *true* error (the simulator's noise-free
+  features, not the sensor's) stays within the bound for :data:`HOLD` consecutive steps.
+  Each experiment states its bound and the noise floor it sits above.
+- **Numbers.** Every number a claim reports is a :class:`Number` with the bound it must
+  lie in (a sanity bound, checked by ``--quick`` in CI); the verdict comes from the
+  claim's own criteria, each a sentence with the numbers in it.  Nothing on the results
+  page is typed by hand: :mod:`experiments.page` renders it from the JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Seeds anything tuned is tuned on; the report seeds never overlap them.
+TUNE_SEEDS = tuple(range(0, 5))
+REPORT_SEEDS = tuple(range(100, 120))
+#: ``--quick``: enough to produce every figure and number, not to rank anything.
+QUICK_TUNE_SEEDS = (0,)
+QUICK_REPORT_SEEDS = (100, 101, 102)
+#: Consecutive steps the true error must stay within its bound (convergence).
+HOLD = 5
+
+VERDICTS = ("holds", "partly", "does not")
+
+
+@dataclass
+class Number:
+    """One reported number: its value, unit, what it is, and the range it must lie in
+    (``bound``, inclusive; ``None`` on a side means unbounded)."""
+
+    value: float | None
+    unit: str
+    what: str
+    bound: tuple[float | None, float | None] = (None, None)
+
+    def ok(self) -> bool:
+        v = self.value
+        if v is None or not np.isfinite(v):
+            return False
+        lo, hi = self.bound
+        return (lo is None or v >= lo) and (hi is None or v <= hi)
+
+
+@dataclass
+class Result:
+    """What one claim's run found."""
+
+    number: int
+    slug: str
+    claim: str
+    scene: str
+    method: str  # how it was measured: the setup, the seeds, the bound and floor
+    criteria: list[tuple[str, bool]]  # each criterion, a sentence with its numbers
+    numbers: dict[str, Number]
+    figure: str  # file name, beside the JSON
+    why: str = ""  # what a verdict short of "holds" comes from
+    seconds: float = 0.0
+    quick: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def verdict(self) -> str:
+        met = [ok for _, ok in self.criteria]
+        if all(met):
+            return "holds"
+        return "partly" if any(met) else "does not"
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["verdict"] = self.verdict
+        d["numbers"] = {k: asdict(v) for k, v in self.numbers.items()}
+        d["criteria"] = [{"text": t, "met": bool(ok)} for t, ok in self.criteria]
+        return d
+
+
+# ------------------------------------------------------------------ statistics
+def spread(values: Iterable[float | None]) -> dict[str, float | int | None]:
+    """Median and interquartile range of the finite values; ``missing`` counts the rest
+    (a run that never converged, say)."""
+    values = list(values)
+    v = np.array([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    total = len(values)
+    if v.size == 0:
+        return {"median": None, "q1": None, "q3": None, "n": 0, "missing": total}
+    q1, med, q3 = np.percentile(v, [25, 50, 75])
+    return {
+        "median": float(med),
+        "q1": float(q1),
+        "q3": float(q3),
+        "n": int(v.size),
+        "missing": int(total - v.size),
+    }
+
+
+def fmt(s: dict, digits: int = 3, unit: str = "") -> str:
+    """``median [q1, q3]`` of a :func:`spread`, with the runs missing."""
+    if s["median"] is None:
+        return f"none of {s['missing']}"
+    u = f" {unit}" if unit else ""
+    out = f"{s['median']:.{digits}g}{u} [{s['q1']:.{digits}g}, {s['q3']:.{digits}g}]"
+    return out + (f" ({s['missing']} never)" if s["missing"] else "")
+
+
+def band(curves: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q1, median, q3) per step of equal-length curves, one per seed."""
+    C = np.asarray(curves, dtype=float)
+    q1, med, q3 = np.nanpercentile(C, [25, 50, 75], axis=0)
+    return q1, med, q3
+
+
+def settled(errors: Sequence[float], bound: float, hold: int = HOLD) -> int | None:
+    """The first step from which the true error stays ≤ ``bound`` for ``hold``
+    consecutive steps; None if it never does."""
+    e = np.asarray(errors, dtype=float)
+    run = 0
+    for k, v in enumerate(e):
+        run = run + 1 if v <= bound else 0
+        if run >= hold:
+            return k - hold + 1
+    return None
+
+
+def relative_error(A, T, scale=None) -> float:
+    """‖Â − A‖ / ‖A‖ (Frobenius), rows first divided by ``scale`` (features in their
+    error scale weigh alike)."""
+    A, T = np.asarray(A, dtype=float), np.asarray(T, dtype=float)
+    if scale is not None:
+        s = np.asarray(scale, dtype=float)[:, None]
+        A, T = A / s, T / s
+    return float(np.linalg.norm(A - T) / np.linalg.norm(T))
+
+
+# -------------------------------------------------------------------- running
+class Context:
+    """What a claim's ``run`` is given: the mode, its seeds, where to write, progress."""
+
+    def __init__(self, out: Path, quick: bool, workers: int):
+        self.out = out
+        self.quick = quick
+        self.workers = workers
+        self.tune_seeds = QUICK_TUNE_SEEDS if quick else TUNE_SEEDS
+        self.report_seeds = QUICK_REPORT_SEEDS if quick else REPORT_SEEDS
+        self.label = ""
+
+    def pick(self, full, quick):
+        """``full`` normally, ``quick`` under ``--quick``."""
+        return quick if self.quick else full
+
+    def progress(self, msg: str) -> None:
+        print(f"  [{self.label}] {msg}", file=sys.stderr, flush=True)
+
+    def map(self, fn: Callable, jobs: Sequence[tuple], what: str = "runs") -> list:
+        """``[fn(*job) for job in jobs]`` over the worker processes, in order, with
+        progress every tenth of the way."""
+        results: list = [None] * len(jobs)
+        t0 = time.monotonic()
+        step = max(1, len(jobs) // 10)
+        if self.workers <= 1 or len(jobs) == 1:
+            for i, job in enumerate(jobs):
+                results[i] = fn(*job)
+                if (i + 1) % step == 0 or i + 1 == len(jobs):
+                    self.progress(f"{what}: {i + 1}/{len(jobs)} ({time.monotonic() - t0:.0f} s)")
+            return results
+        with ProcessPoolExecutor(self.workers) as pool:
+            futures = [pool.submit(fn, *job) for job in jobs]
+            for i, f in enumerate(futures):
+                results[i] = f.result()
+                if (i + 1) % step == 0 or i + 1 == len(jobs):
+                    self.progress(f"{what}: {i + 1}/{len(jobs)} ({time.monotonic() - t0:.0f} s)")
+        return results
+
+    def figure_path(self, slug: str) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        return self.out / f"{slug}.png"
+
+
+def save_figure(fig, path: Path) -> str:
+    """Write ``fig`` as PNG at 110 dpi and close it; returns the file name."""
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path.name
+
+
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display), with the house style."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update(
+        {
+            "figure.dpi": 110,
+            "font.size": 9,
+            "axes.grid": True,
+            "grid.alpha": 0.3,
+            "legend.fontsize": 8,
+            "axes.titlesize": 10,
+        }
+    )
+    return plt
+
+
+def write_result(out: Path, result: Result) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{result.slug}.json"
+    path.write_text(json.dumps(result.to_json(), indent=1, default=_plain) + "\n")
+    return path
+
+
+def _plain(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON: {type(o).__name__}")

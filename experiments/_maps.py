@@ -1,0 +1,82 @@
+"""The planar scene's sensorimotor map, from its MJCF kinematics alone.
+
+The laws and the estimators are claims about a map y(x); on the planar scene that map is
+the camera's pinhole projection of points on the arm, exactly as its tracker measures
+them (:func:`sensorimotor.scenes.planar.project`), without the joint servos' dynamics.
+Evaluating it through ``mj_kinematics`` costs microseconds, so thousands of steps and
+20 seeds are cheap, and its Jacobian by central differences is the truth to ~1e-8.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from sensorimotor.scenes import make_scene
+from sensorimotor.scenes.planar import project
+
+
+class PlanarMap:
+    """y(q): pixels of ``points`` points on the planar arm, spread along the links.
+
+    ``points = 1`` is the tip (the tracker's m = n = 2); ``points = 2`` the tip and the
+    elbow (its ``points=2``, m = 4); more add points at fractions of the links, for
+    m = 2·points > n = 2.  ``rotate`` (rad) turns the image about its centre: the camera
+    rolled about its optical axis (an unmodelled change of the map).
+    """
+
+    def __init__(self, points: int = 1):
+        self.scene = make_scene("planar")
+        self.model = self.scene.model
+        self.data = mujoco.MjData(self.model)
+        self.n = 2
+        self.m = 2 * points
+        # (body, offset along its link's x axis): tip, elbow, then midpoints, quarters...
+        chain = [("link2", 0.4), ("link1", 0.5)]
+        extra = [("link2", 0.2), ("link1", 0.25), ("link2", 0.1), ("link1", 0.125)]
+        extra += [("link2", 0.3), ("link1", 0.375), ("link2", 0.05), ("link1", 0.45)]
+        self.points = (chain + extra)[:points]
+        if len(self.points) != points:
+            raise ValueError(f"points: expected 1..{len(chain + extra)}, got {points}")
+        self._body = [self.model.body(b).id for b, _ in self.points]
+        self._offset = np.array([[o, 0.0, 0.0] for _, o in self.points])
+        cam = self.model.camera("view").id
+        self.fovy = float(self.model.cam_fovy[cam])
+        # the camera is fixed in the world: its frame once, from the scene's own data
+        self._R = self.scene.data.cam_xmat[cam].reshape(3, 3).copy()
+        self._t = self.scene.data.cam_xpos[cam].copy()
+        self.lower, self.upper = self.scene.workspace_bounds()
+        self.home = self.scene.x_target.copy()
+        self.rotate = 0.0
+
+    def features(self, q) -> np.ndarray:
+        d = self.data
+        d.qpos[:2] = q
+        mujoco.mj_kinematics(self.model, d)
+        R = d.xmat[self._body].reshape(-1, 3, 3)
+        P = d.xpos[self._body] + np.einsum("kij,kj->ki", R, self._offset)
+        uv = project(P, self._R, self._t, self.fovy)
+        if self.rotate:
+            c, s = np.cos(self.rotate), np.sin(self.rotate)
+            xy = uv.reshape(-1, 2) - (320.0, 240.0)
+            uv = (xy @ np.array([[c, s], [-s, c]]) + (320.0, 240.0)).ravel()
+        return uv
+
+    def jacobian(self, q, h: float = 1e-6) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        A = np.empty((self.m, self.n))
+        for j in range(self.n):
+            e = np.zeros(self.n)
+            e[j] = h
+            A[:, j] = (self.features(q + e) - self.features(q - e)) / (2 * h)
+        return A
+
+
+def random_walk(rng, x, lower, upper, step: float, steps: int):
+    """Yields (u, x): motions of norm ``step`` in random directions, clipped to the box
+    (u is the motion after clipping)."""
+    for _ in range(steps):
+        d = rng.standard_normal(x.size)
+        x_new = np.clip(x + step * d / np.linalg.norm(d), lower, upper)
+        u, x = x_new - x, x_new
+        yield u, x

@@ -1,0 +1,180 @@
+"""Claim 3: Broyden's rule with Γ ≈ 1 satisfies the secant condition Â_{t+1}u = δ but
+gives a noisy Â; a small Γ smooths it but responds slowly.
+
+The planar arm's tip in its camera (m = n = 2, :class:`experiments._maps.PlanarMap`),
+explored by a random walk of 0.02 rad steps; the features carry N(0, σ²) noise per
+pixel.  Â starts from the true Jacobian rotated by 35° and scaled by 0.6.  At step
+:data:`CHANGE` the camera rolls by 30° about its optical axis: the map changes at once.
+
+- **Jacobian error**: ‖Â − A‖/‖A‖ against the true Jacobian at the current pose,
+  averaged over the :data:`STEADY` steps before the change (learned, not yet changed);
+- **lag**: steps after the change until the error (a 5-step running median) is back
+  below halfway from its value just after the change to its steady level;
+- **secant residual**: ‖Â_{t+1}u − δ‖/‖δ‖ right after each update.
+"""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import numpy as np
+
+from experiments._common import Context, Number, Result, pyplot, relative_error, save_figure, spread
+from experiments._maps import PlanarMap, random_walk
+from sensorimotor.estimation import Broyden
+
+NUMBER, SLUG = 3, "03-broyden-gain"
+CLAIM = (
+    "Broyden with Γ ≈ 1 satisfies the secant condition but gives a noisy Â; a small Γ "
+    "smooths it but responds slowly (Γ against noise: Jacobian error and lag)."
+)
+GAINS = (0.03, 0.1, 0.3, 0.6, 1.0)
+SIGMAS = (0.0, 0.25, 1.0, 2.0)
+STEP = 0.02  # rad per exploration step
+CHANGE, STEADY, AFTER = 800, 300, 400
+ROLL = np.radians(30.0)
+
+
+def crude(A):
+    c, s = np.cos(0.6), np.sin(0.6)
+    return 0.6 * np.array([[c, -s], [s, c]]) @ A
+
+
+def one(gain: float, sigma: float, seed: int) -> dict:
+    pm = PlanarMap(1)
+    rng = np.random.default_rng(seed)
+    x0 = pm.home.copy()
+    est = Broyden(2, 2, gain=gain, A0=crude(pm.jacobian(x0)), min_step=0.0)
+    y = pm.features(x0) + sigma * rng.standard_normal(2)
+    errors, secant = [], []
+    for t, (u, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, CHANGE + AFTER)):
+        if t == CHANGE:
+            pm.rotate = ROLL
+        y_new = pm.features(x) + sigma * rng.standard_normal(2)
+        delta = y_new - y
+        y = y_new
+        if u @ u > 0:
+            est.update(u, delta)
+            secant.append(float(np.linalg.norm(est.jacobian @ u - delta) / np.linalg.norm(delta)))
+        errors.append(relative_error(est.jacobian, pm.jacobian(x)))
+    e = np.array(errors)
+    steady = float(e[CHANGE - STEADY : CHANGE].mean())
+    jump = float(e[CHANGE])
+    smooth = np.array([np.median(e[k : k + 5]) for k in range(CHANGE, len(e) - 4)])
+    back = np.flatnonzero(smooth <= 0.5 * (jump + steady))
+    return {
+        "gain": gain,
+        "sigma": sigma,
+        "error": steady,
+        "lag": int(back[0]) if back.size else None,
+        "secant": float(np.median(secant)),
+        "curve": e[CHANGE - 100 : CHANGE + 200].tolist(),
+    }
+
+
+def run(ctx: Context) -> Result:
+    jobs = [(g, s, seed) for s in SIGMAS for g in GAINS for seed in ctx.report_seeds]
+    runs = ctx.map(one, jobs, "explorations")
+
+    def pick(g, s, key):
+        return spread([r[key] for r in runs if r["gain"] == g and r["sigma"] == s])
+
+    err = {(g, s): pick(g, s, "error") for g in GAINS for s in SIGMAS}
+    lag = {(g, s): pick(g, s, "lag") for g in GAINS for s in SIGMAS}
+    sec = {(g, s): pick(g, s, "secant") for g in GAINS for s in SIGMAS}
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14.5, 3.8))
+    fig.subplots_adjust(wspace=0.3)
+    for s in SIGMAS:
+        for ax, table in ((axes[0], err), (axes[1], lag)):
+            med = [table[(g, s)]["median"] for g in GAINS]
+            lo = [table[(g, s)]["median"] - table[(g, s)]["q1"] for g in GAINS]
+            hi = [table[(g, s)]["q3"] - table[(g, s)]["median"] for g in GAINS]
+            ax.errorbar(GAINS, med, yerr=[lo, hi], fmt="o-", capsize=3, label=f"σ = {s:g} px")
+    axes[0].set(
+        xscale="log",
+        yscale="log",
+        xlabel="Broyden gain Γ",
+        ylabel="Jacobian error ‖Â − A‖/‖A‖ (steady)",
+        title="noise: a high Γ passes it into Â",
+    )
+    axes[1].set(
+        xscale="log",
+        xlabel="Broyden gain Γ",
+        ylabel="lag after a 30° camera roll (steps)",
+        title="response: a low Γ is slow",
+    )
+    axes[0].legend()
+    axes[1].legend()
+    ax = axes[2]
+    k = np.arange(-100, 200)
+    for g in (0.03, 0.3, 1.0):
+        curves = [r["curve"] for r in runs if r["gain"] == g and r["sigma"] == 1.0]
+        ax.semilogy(k, np.median(curves, axis=0), label=f"Γ = {g:g}")
+    ax.axvline(0, color="k", lw=0.8, ls=":")
+    ax.set(
+        xlabel="steps from the camera roll",
+        ylabel="Jacobian error (median of seeds)",
+        title="σ = 1 px: the roll at step 0",
+    )
+    ax.legend()
+    figure = save_figure(fig, ctx.figure_path(SLUG))
+
+    secant_one = max(sec[(1.0, s)]["median"] for s in SIGMAS)
+    noisy = [s for s in SIGMAS if s >= 1.0]
+    best_small = {s: min(GAINS[:-1], key=lambda g, s=s: err[(g, s)]["median"]) for s in noisy}
+    lags = [lag[(g, 1.0)]["median"] for g in GAINS]
+    numbers = {
+        "secant_gamma1": Number(
+            secant_one, "", "median secant residual ‖Âu − δ‖/‖δ‖ after an update, Γ = 1", (0, 1)
+        )
+    }
+    for s in SIGMAS:
+        numbers[f"error_g1_s{s:g}"] = Number(
+            err[(1.0, s)]["median"], "", f"Jacobian error, Γ = 1, σ = {s:g} px", (0, 10)
+        )
+        numbers[f"error_g0.03_s{s:g}"] = Number(
+            err[(0.03, s)]["median"], "", f"Jacobian error, Γ = 0.03, σ = {s:g} px", (0, 10)
+        )
+    for g in GAINS:
+        numbers[f"lag_g{g:g}"] = Number(
+            lag[(g, 1.0)]["median"], "steps", f"lag, Γ = {g:g}, σ = 1 px", (0, AFTER)
+        )
+    criteria = [
+        (
+            f"Γ = 1 satisfies the secant condition: residual ≤ {secant_one:.1e} after each "
+            "update, at every noise level",
+            secant_one < 1e-9,
+        ),
+        (
+            "under noise Γ = 1 gives the noisiest Â: its error is "
+            + ", ".join(
+                f"{err[(1.0, s)]['median']:.3g} at σ = {s:g} px against "
+                f"{err[(best_small[s], s)]['median']:.3g} for Γ = {best_small[s]:g}"
+                for s in noisy
+            ),
+            all(err[(1.0, s)]["median"] > 1.5 * err[(best_small[s], s)]["median"] for s in noisy),
+        ),
+        (
+            "a small Γ responds slowly: at σ = 1 px the lag falls with Γ, "
+            + ", ".join(f"{lg:g} steps at Γ = {g:g}" for g, lg in zip(GAINS, lags, strict=True)),
+            all(a is not None for a in lags)
+            and all(a >= b for a, b in pairwise(lags))
+            and lags[0] > 3 * lags[-1],
+        ),
+    ]
+    return Result(
+        NUMBER,
+        SLUG,
+        CLAIM,
+        scene="planar arm tip (m = n = 2), kinematic map",
+        method=(
+            f"random walk of {STEP} rad steps, {CHANGE} steps then a 30° camera roll and "
+            f"{AFTER} more; Γ ∈ {list(GAINS)}, σ ∈ {list(SIGMAS)} px, "
+            f"{len(ctx.report_seeds)} seeds each; a sweep, nothing tuned"
+        ),
+        criteria=criteria,
+        numbers=numbers,
+        figure=figure,
+    )

@@ -1,0 +1,179 @@
+"""Claim 5: the distributed units need more data but keep local knowledge, with no
+prior model.
+
+The beam in MuJoCo (n = 4: p_x, p_y, p_z, pitch; m = 2: κ, θ), explored from scratch
+(Â = 0, no prior model) by a random walk: each step moves a random direction, half a
+``max_step`` per coordinate, clipped by the position interface.  The features are the
+beam's true (κ, θ) plus the tracker's noise (σ = 0.05 1/m, 0.005 rad), in the
+estimator's scaled units.  Every :data:`EVERY` samples:
+
+- **local error**: ‖Â(x) − A(x)‖/‖A(x)‖ (scaled features) at the pose the robot is at,
+  A(x) the sim's finite differences there;
+- **memory error**: the same, averaged over every pose visited at an earlier
+  checkpoint, with the Jacobian the method holds for it now against the truth recorded
+  when it was there (a global method's Â is the same at every pose).  The truth is
+  taken on the run itself: the beam's shape depends on its history (it can snap
+  between bent equilibria), so a pose's Jacobian is the one of the beam as it was.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments._common import (
+    Context,
+    Number,
+    Result,
+    band,
+    pyplot,
+    relative_error,
+    save_figure,
+    spread,
+)
+from sensorimotor import estimation
+from sensorimotor.scenes import BeamScene, make_scene
+
+NUMBER, SLUG = 5, "05-data"
+CLAIM = (
+    "Distributed units need more data but keep local knowledge, with no prior model: "
+    "data needed against error, on the beam."
+)
+METHODS = ("distributed", "broyden", "kalman")
+EVERY = 100
+NOISE = np.array([0.05, 0.005])  # the beam tracker's σ: 1/m, rad
+LOCAL_BOUND = 0.3  # local error counted as learned
+
+
+def one(method: str, seed: int, samples: int) -> dict:
+    sc = make_scene("beam")
+    scale = np.asarray(BeamScene.feature_set().scale)
+    rng = np.random.default_rng(seed)
+    est = estimation.build(
+        method,
+        np.zeros((2, 4)),
+        priors=BeamScene.priors,
+        noise=(NOISE / scale) ** 2,
+        features=["kappa", "theta"],
+    )
+    step = 0.5 * np.asarray(BeamScene.max_step)
+
+    def measure():
+        return (sc.features() + NOISE * rng.standard_normal(2)) / scale
+
+    x = sc.x_target.copy()
+    est.observe(np.zeros(4), measure(), x=x)
+    counts, glob, local, visited = [], [], [], []
+    for k in range(1, samples + 1):
+        d = rng.standard_normal(4)
+        report = sc.command(step * d / np.abs(d).max())
+        sc.step()
+        x = sc.x_target.copy()
+        est.observe(report.u, measure(), x=x)
+        if k % EVERY == 0:
+
+            def held(xt):
+                return np.asarray(est.jacobian_at(xt) if est.needs_x else est.jacobian)
+
+            if visited:
+                glob.append(
+                    float(
+                        np.mean(
+                            [
+                                relative_error(held(xv) * scale[:, None], A, scale)
+                                for xv, A in visited
+                            ]
+                        )
+                    )
+                )
+            A = sc.ground_truth_jacobian()
+            local.append(relative_error(held(x) * scale[:, None], A, scale))
+            visited.append((x, A))
+            counts.append(k)
+    return {"method": method, "seed": seed, "samples": counts, "global": glob, "local": local}
+
+
+def run(ctx: Context) -> Result:
+    samples = ctx.pick(2000, 400)
+    jobs = [(m, s, samples) for m in METHODS for s in ctx.report_seeds]
+    runs = ctx.map(one, jobs, "explorations")
+    by = {m: [r for r in runs if r["method"] == m] for m in METHODS}
+    counts = np.array(runs[0]["samples"])
+
+    def need(r):  # samples until the local error stays under the bound
+        e = np.array(r["local"])
+        for i in range(len(e)):
+            if np.all(e[i:] <= LOCAL_BOUND):
+                return int(counts[i])
+        return None
+
+    g_end = {m: spread([r["global"][-1] for r in by[m]]) for m in METHODS}
+    l_end = {m: spread([r["local"][-1] for r in by[m]]) for m in METHODS}
+    needed = {m: spread([need(r) for r in by[m]]) for m in METHODS}
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for ax, key, title in (
+        (axes[0], "global", "at the poses visited before"),
+        (axes[1], "local", "at the robot's pose"),
+    ):
+        for m in METHODS:
+            q1, med, q3 = band([r[key] for r in by[m]])
+            c = counts[-len(med) :]
+            ax.plot(c, med, "o-", ms=3, label=m)
+            ax.fill_between(c, q1, q3, alpha=0.2)
+        ax.set(yscale="log", xlabel="samples (random-walk steps, from Â = 0)", title=title)
+        ax.legend()
+    axes[1].axhline(LOCAL_BOUND, color="k", ls="--", lw=1)
+    axes[0].set_ylabel("Jacobian error ‖Â − A‖/‖A‖ (scaled)")
+    figure = save_figure(fig, ctx.figure_path(SLUG))
+
+    numbers = {}
+    for m in METHODS:
+        numbers[f"global_{m}"] = Number(
+            g_end[m]["median"], "", f"{m}: memory error at the end", (0, 2)
+        )
+        numbers[f"local_{m}"] = Number(
+            l_end[m]["median"], "", f"{m}: local error at the end", (0, 2)
+        )
+        numbers[f"needed_{m}"] = Number(
+            needed[m]["median"] if needed[m]["median"] is not None else float(samples),
+            "samples",
+            f"{m}: samples until the local error stays ≤ {LOCAL_BOUND}",
+            (0, samples),
+        )
+    d, b, k = (g_end[m]["median"] for m in METHODS)
+    nd, nb = needed["distributed"]["median"], needed["broyden"]["median"]
+    criteria = [
+        (
+            f"the units keep local knowledge: after {samples} samples their error at the "
+            f"poses visited before is {d:.3g}, against {b:.3g} (Broyden) and {k:.3g} "
+            "(Kalman), whose one Â fits only where the robot is",
+            d < 0.75 * min(b, k),
+        ),
+        (
+            f"they need more data: their local error stays under {LOCAL_BOUND} "
+            + (f"after {nd:g} samples (median" if nd is not None else "in none of the runs (")
+            + f"; {needed['distributed']['missing']} runs never), Broyden's "
+            + (f"after {nb:g}" if nb is not None else "never"),
+            nb is not None and (nd is None or nd > nb),
+        ),
+        (
+            f"with no prior model (Â = 0 at the start) the units still learn the beam: "
+            f"local error {l_end['distributed']['median']:.3g} at the end",
+            l_end["distributed"]["median"] < LOCAL_BOUND,
+        ),
+    ]
+    return Result(
+        NUMBER,
+        SLUG,
+        CLAIM,
+        scene="beam (n = 4, m = 2: κ, θ), MuJoCo",
+        method=(
+            f"{samples} random-walk samples from Â = 0; noise as the tracker's; the "
+            f"library's defaults for each method (grid 3⁴ = 81 units); "
+            f"{len(ctx.report_seeds)} report seeds; nothing tuned"
+        ),
+        criteria=criteria,
+        numbers=numbers,
+        figure=figure,
+    )

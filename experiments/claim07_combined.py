@@ -1,0 +1,163 @@
+"""Claim 7: the combined cost H = V + W adapts on current feedback while keeping the
+units' memory.
+
+Two tours of claim 4's setting (the planar arm's tip, σ = 1 px, scaled features):
+
+- **memory**: A → B → A, as in claim 4: what each method holds for A on its return;
+- **adaptation**: A for :data:`~experiments.claim04_memory.PHASE` steps, then the camera
+  rolls 20° about its optical axis and the walk stays in A: the lag (steps until the
+  error at the current pose is back below halfway from its value at the roll to its
+  level before it, a 5-step running median) and the mean error over the 100 steps
+  after the roll.
+
+Grids and Broyden's Γ are claim 4's, tuned the same way on the tuning seeds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments import claim04_memory as c4
+from experiments._common import Context, Number, Result, band, pyplot, save_figure, spread
+
+NUMBER, SLUG = 7, "07-combined"
+CLAIM = "Combined H = V + W adapts on current feedback while keeping the units' memory."
+METHODS = ("broyden", "distributed", "combined", "combined, γ_V tuned")
+#: γ_V/γ (instant_weight) tried for the tuned combined: the paper's H = V + W is 1.
+WEIGHTS = (1.0, 10.0, 100.0, 1000.0)
+
+
+def lag(errors, at: int) -> int | None:
+    e = np.asarray(errors)
+    before, jump = float(e[at - 50 : at].mean()), float(e[at])
+    smooth = np.array([np.median(e[k : k + 5]) for k in range(at, len(e) - 4)])
+    back = np.flatnonzero(smooth <= 0.5 * (jump + before))
+    return int(back[0]) if back.size else None
+
+
+def run(ctx: Context) -> Result:
+    best = c4.tune(ctx, c4.score)
+    P = c4.PHASE
+    # γ_V/γ, tuned: the mean error after the roll plus that held for A on return
+    grid = best["combined"]
+    score = {}
+    for w in WEIGHTS:
+        p = {"grid": grid, "instant_weight": w}
+        mem = ctx.map(c4.tour, [("combined", p, s) for s in ctx.tune_seeds], f"tuning γ_V {w:g}")
+        ada = ctx.map(c4.tour, [("combined", p, s, ("A", "A"), P) for s in ctx.tune_seeds])
+        score[w] = np.mean([r["held"][-1] for r in mem]) + np.mean(
+            [np.mean(r["errors"][P : P + 100]) for r in ada]
+        )
+    weight = min(score, key=score.get)
+    params = {m: best.get(m) for m in METHODS}
+    params["combined, γ_V tuned"] = {"grid": grid, "instant_weight": weight}
+    kind = {m: m.split(",")[0] for m in METHODS}
+
+    def tours(*extra):
+        jobs = [(kind[m], params[m], s, *extra) for m in METHODS for s in ctx.report_seeds]
+        out = ctx.map(c4.tour, jobs, "adaptation tours" if extra else "memory tours")
+        for (m, *_), r in zip(
+            [(m, s) for m in METHODS for s in ctx.report_seeds], out, strict=True
+        ):
+            r["method"] = m
+        return out
+
+    memory, adapt = tours(), tours(("A", "A"), P)
+    held = {m: spread([r["held"][-1] for r in memory if r["method"] == m]) for m in METHODS}
+    lags = {m: spread([lag(r["errors"], P) for r in adapt if r["method"] == m]) for m in METHODS}
+    after = {
+        m: spread([np.mean(r["errors"][P : P + 100]) for r in adapt if r["method"] == m])
+        for m in METHODS
+    }
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    k = np.arange(-100, P)
+    for m in METHODS:
+        q1, med, q3 = band([r["errors"][P - 100 :] for r in adapt if r["method"] == m])
+        axes[0].semilogy(k, med, label=f"{m} (lag {lags[m]['median']:g} steps)")
+        axes[0].fill_between(k, q1, q3, alpha=0.2)
+    axes[0].axvline(0, color="k", lw=0.8, ls=":")
+    axes[0].set(
+        xlabel="steps from a 20° camera roll (in region A)",
+        ylabel="‖Â − A‖/‖A‖ at the current pose",
+        title="adaptation: current feedback (median, IQR)",
+    )
+    axes[0].legend()
+    pos = np.arange(len(METHODS))
+    med = [held[m]["median"] for m in METHODS]
+    err = [
+        [held[m]["median"] - held[m]["q1"] for m in METHODS],
+        [held[m]["q3"] - held[m]["median"] for m in METHODS],
+    ]
+    axes[1].bar(pos, med, yerr=err, capsize=4, color=["C0", "C1", "C2", "C3"])
+    axes[1].set_xticks(pos, [m.replace(", ", "\n") for m in METHODS])
+    axes[1].set(ylabel="error of the Â held for A, on return", title="memory: tour A → B → A")
+    figure = save_figure(fig, ctx.figure_path(SLUG))
+
+    T = "combined, γ_V tuned"
+    h = {m: held[m]["median"] for m in METHODS}
+    lg = {m: lags[m]["median"] for m in METHODS}
+    numbers = {}
+    for m in METHODS:
+        key = m.replace(", γ_V tuned", "_tuned")
+        numbers[f"held_{key}"] = Number(h[m], "", f"{m}: error of Â held for A on return", (0, 5))
+        numbers[f"lag_{key}"] = Number(lg[m], "steps", f"{m}: lag after the roll", (0, P))
+        numbers[f"after_{key}"] = Number(
+            after[m]["median"], "", f"{m}: mean error over 100 steps after the roll", (0, 5)
+        )
+    numbers["weight"] = Number(weight, "", "γ_V/γ tuned for the combined cost", (1, 1000))
+    criteria = [
+        (
+            f"combined keeps the units' memory: held error {h['combined']:.3g} against "
+            f"{h['distributed']:.3g} for the units alone and {h['broyden']:.3g} for Broyden",
+            h["combined"] <= 1.25 * h["distributed"] and h["combined"] < 0.5 * h["broyden"],
+        ),
+        (
+            f"combined adapts faster than the units alone: lag {lg['combined']:g} steps "
+            f"against {lg['distributed']:g} (Broyden: {lg['broyden']:g}); mean error after "
+            f"the roll {after['combined']['median']:.3g} against "
+            f"{after['distributed']['median']:.3g}",
+            lg["combined"] is not None
+            and lg["distributed"] is not None
+            and lg["combined"] < 0.8 * lg["distributed"],
+        ),
+        (
+            f"with V weighted γ_V/γ = {weight:g} (tuned), combined both adapts (lag "
+            f"{lg[T]:g} steps, error after the roll {after[T]['median']:.3g}) and keeps A "
+            f"(held error {h[T]:.3g})",
+            lg[T] is not None
+            and lg[T] < 0.8 * lg["distributed"]
+            and h[T] <= 1.25 * h["distributed"],
+        ),
+    ]
+    why = ""
+    if not criteria[1][1]:
+        why = (
+            "With H = V + W as written (γ_V = γ), V counts only the newest sample once "
+            "more, against the winner's statistics of hundreds of samples (they forget "
+            "0.999 per unit of weight), so it hardly speeds the winner's response: the "
+            "units forget the old map no faster than W's forgetting lets them. "
+            + (
+                "Weighting V more (tuned γ_V/γ) buys the adaptation and keeps the memory."
+                if criteria[2][1]
+                else "Weighting V more (tuned γ_V/γ) does not buy both either."
+            )
+        )
+    return Result(
+        NUMBER,
+        SLUG,
+        CLAIM,
+        scene="planar arm tip (m = n = 2), kinematic map, σ = 1 px",
+        method=(
+            f"claim 4's tours and tuning (grid {best['distributed']} distributed, "
+            f"{best['combined']} combined, Broyden Γ = {best['broyden']}); γ_V/γ tuned over "
+            f"{list(WEIGHTS)} on the same tuning seeds; a 20° camera roll "
+            f"after {P} steps in A; {len(ctx.report_seeds)} report seeds"
+        ),
+        criteria=criteria,
+        numbers=numbers,
+        figure=figure,
+        why=why,
+        extra={"best": best},
+    )
