@@ -221,6 +221,23 @@ def pyplot():
     return plt
 
 
+def case_panel(ax, runs: dict, conv: dict, bound: float, floor, ylabel: str) -> None:
+    """A case study's error curves: each variant's median and IQR of the true error per
+    step, with the convergence bound and the measured noise floor."""
+    for name, rs in runs.items():
+        q1, med, q3 = band([r["errors"] for r in rs])
+        k = np.arange(len(med))
+        c = conv[name]
+        ax.semilogy(k, med, label=f"{name}: {c['median'] or 0:.0f} steps, {c['n']} reached")
+        ax.fill_between(k, q1, q3, alpha=0.2)
+    ax.axhline(bound, color="k", ls="--", lw=1, label=f"bound {bound:g}")
+    if floor is not None:
+        ax.axhline(floor, color="grey", ls=":", lw=1, label="noise floor (oracle)")
+    n = len(next(iter(runs.values())))
+    ax.set(xlabel="step (50 ms)", ylabel=ylabel, title=f"{n} reachable targets (median, IQR)")
+    ax.legend(fontsize=7)
+
+
 def write_result(out: Path, result: Result) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{result.slug}.json"

@@ -28,6 +28,15 @@ BOUND = 1e-3
 GAIN = defaults.CONTROLLER["gain"]
 
 
+def at_reach(sc) -> bool:
+    """Whether the beam's grip is at its reach sphere about the clamp (the beam is
+    inextensible: the position interface projects a step beyond it back onto it)."""
+    if not hasattr(sc, "clamp_position"):
+        return False
+    r = np.linalg.norm(sc.x_target[:3] - sc.clamp_position())
+    return bool(r >= sc.beam_length - sc.reach_margin - 1e-9)
+
+
 def one(scene: str, seed: int, steps: int) -> dict:
     rng = np.random.default_rng(seed)
     target, _ = reachable_target(scene, rng)
@@ -36,7 +45,7 @@ def one(scene: str, seed: int, steps: int) -> dict:
     smin, pinned = [], []
 
     def record(L, k):
-        if L.servo.at_bounds:  # u pushed a coordinate at its bound
+        if L.servo.at_bounds or at_reach(L.scene):  # u pushed at a bound, or the reach
             pinned.append(k)
         if k % 10 == 0:
             A = L.scene.ground_truth_jacobian() / scale[:, None]
@@ -99,6 +108,9 @@ def run(ctx: Context) -> Result:
         "beam_sigma_min": Number(
             b_smin, "", "beam: smallest singular value of the true Jacobian", (0, None)
         ),
+        "beam_lost_at_bound": Number(
+            lost_at_bound, "targets", "beam: of those, at a bound or the reach", (0, n_seeds)
+        ),
         "beam_lost": Number(len(lost), "targets", "beam: targets not reached", (0, n_seeds)),
         "planar_final": Number(p_final["median"], "", "planar: final ‖e‖/‖e₀‖", (0, 1)),
         "planar_steps": Number(
@@ -108,7 +120,8 @@ def run(ctx: Context) -> Result:
     }
     criteria = [
         (
-            f"every beam target whose path stayed inside the workspace box was reached to "
+            f"every beam target whose path stayed clear of the box's bounds and the beam's "
+            f"reach was reached to "
             f"{BOUND:g}·‖e₀‖ ({inside_ok} of {len(inside)}; median {b_steps['median']} "
             f"steps), the features independent all along (smallest singular value "
             f"≥ {b_smin:.3g})",
@@ -116,8 +129,8 @@ def run(ctx: Context) -> Result:
         ),
         (
             f"every beam target was reached ({n_seeds - len(lost)} of {n_seeds}; of those "
-            f"not, {lost_at_bound} were pushing at a workspace bound); "
-            f"{len(out['beam']) - len(inside)} paths touched a bound on the way",
+            f"not, {lost_at_bound} were pushing at a bound or the reach); "
+            f"{len(out['beam']) - len(inside)} paths touched one on the way",
             not lost,
         ),
         (
@@ -128,13 +141,14 @@ def run(ctx: Context) -> Result:
         ),
     ]
     why = (
-        "The law is the minimum-norm step: it knows nothing of the workspace box. The "
-        "position interface clips a step that would leave the box, so where the "
-        "minimum-norm path runs into a bound (the beam's p_y at ±8 cm, say) the step "
-        "taken is not the step asked for, the null-space motion stops, and the error "
-        f"stalls or grows ({lost_at_bound} of the {len(lost)} targets not reached). The "
-        "paper's convergence argument has no bounds; with them the claim holds for paths "
-        "inside the box."
+        "The law is the minimum-norm step: it knows nothing of the workspace box or of "
+        "the beam's reach (it is inextensible: the grip stays within its length of the "
+        "clamp). The position interface clips a step that would go beyond either, so "
+        "where the minimum-norm path runs into one the step taken is not the step asked "
+        "for, the null-space motion stops, and the error stalls "
+        f"({lost_at_bound} of the {len(lost)} targets not reached were at a bound or the "
+        "reach). The paper's convergence argument has no bounds; with them the claim "
+        "holds for the paths that stay clear of them."
         if lost
         else ""
     )

@@ -116,13 +116,19 @@ def run(ctx: Context) -> Result:
     ax.set_title("residual against the number of features")
     ax.legend()
     ax = axes[1]
-    for p in (2, 4, 6):
-        ratio = [r["offset"]["eta"] / max(r["offset"]["eta_global"], 1e-9) for r in by[p]]
-        ax.plot(np.sort(ratio), np.linspace(0, 1, len(ratio)), label=f"m = {2 * p}")
-    ax.set_xscale("log")
-    ax.set_xlabel("η reached / global minimum η*")
-    ax.set_ylabel("fraction of targets")
-    ax.set_title("where the law stops, against the best in the box")
+    top = max(r["offset"]["eta"] for r in runs)
+    ax.plot([0, top], [0, top], "k--", lw=1, label="η = η* (the global minimum)")
+    for p in POINTS[1:]:
+        ax.plot(
+            [r["offset"]["eta_global"] for r in by[p]],
+            [r["offset"]["eta"] for r in by[p]],
+            "o",
+            ms=3,
+            label=f"m = {2 * p}",
+        )
+    ax.set_xlabel("global minimum η* over the box (px)")
+    ax.set_ylabel("η where the law stopped (px)")
+    ax.set_title("each unreachable target: above the line is a local minimum")
     ax.legend()
     figure = save_figure(fig, ctx.figure_path(SLUG))
 

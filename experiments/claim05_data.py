@@ -89,7 +89,26 @@ def one(method: str, seed: int, samples: int) -> dict:
             local.append(relative_error(held(x) * scale[:, None], A, scale))
             visited.append((x, A))
             counts.append(k)
-    return {"method": method, "seed": seed, "samples": counts, "global": glob, "local": local}
+    # How much the truth varies within one unit's cell: pairs of visited poses that
+    # the same unit wins, their true Jacobians' relative difference (the units' limit).
+    spread_in_cell = None
+    if hasattr(est, "winner"):
+        win = [est.winner(xv) for xv, _ in visited]
+        d = [
+            relative_error(visited[i][1], visited[j][1], scale)
+            for i in range(len(visited))
+            for j in range(i + 1, len(visited))
+            if win[i] == win[j]
+        ]
+        spread_in_cell = float(np.median(d)) if d else None
+    return {
+        "method": method,
+        "seed": seed,
+        "samples": counts,
+        "global": glob,
+        "local": local,
+        "in_cell": spread_in_cell,
+    }
 
 
 def run(ctx: Context) -> Result:
@@ -163,6 +182,22 @@ def run(ctx: Context) -> Result:
             l_end["distributed"]["median"] < LOCAL_BOUND,
         ),
     ]
+    in_cell = spread([r["in_cell"] for r in by["distributed"]])
+    numbers["in_cell"] = Number(
+        in_cell["median"],
+        "",
+        "true Jacobian's relative change between poses one unit wins (median)",
+        (0, 10),
+    )
+    why = ""
+    if not criteria[2][1]:
+        why = (
+            "The beam's Jacobian changes a lot within one unit's cell: between two poses "
+            f"the same unit wins it differs by {in_cell['median']:.2f} (median, relative), "
+            "and a unit fits one Jacobian to all of them, weighted by its neighbourhood. "
+            "As the walk covers the box, each unit's statistics span more of its cell and "
+            "its local error grows; Broyden's one Â follows the robot."
+        )
     return Result(
         NUMBER,
         SLUG,
@@ -176,4 +211,5 @@ def run(ctx: Context) -> Result:
         criteria=criteria,
         numbers=numbers,
         figure=figure,
+        why=why,
     )

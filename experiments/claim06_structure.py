@@ -186,7 +186,8 @@ def run(ctx: Context) -> Result:
     if not criteria[0][1] or not (criteria[1][1]):
         why = (
             "Hooke's slope is fitted from φ over the window's p_z: the force noise "
-            "(0.05 N) over presses of a millimetre, and the tissue's own dynamics within "
+            f"({UltrasoundScene.sensors['force']().noise[0]:g} N) over presses of a "
+            "millimetre, and the tissue's own dynamics within "
             "one control period (the truth here is the one-period response), bias it; "
             "a two-tap model of the tissue's response would remove the second (not built)."
         )

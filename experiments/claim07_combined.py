@@ -15,13 +15,18 @@ Grids and Broyden's Γ are claim 4's, tuned the same way on the tuning seeds.
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 
 from experiments import claim04_memory as c4
 from experiments._common import Context, Number, Result, band, pyplot, save_figure, spread
+from sensorimotor.estimation import Distributed
 
 NUMBER, SLUG = 7, "07-combined"
 CLAIM = "Combined H = V + W adapts on current feedback while keeping the units' memory."
+#: The units' forgetting factor: the library's default.
+FORGET = inspect.signature(Distributed).parameters["forget"].default
 METHODS = ("broyden", "distributed", "combined", "combined, γ_V tuned")
 #: γ_V/γ (instant_weight) tried for the tuned combined: the paper's H = V + W is 1.
 WEIGHTS = (1.0, 10.0, 100.0, 1000.0)
@@ -136,7 +141,7 @@ def run(ctx: Context) -> Result:
         why = (
             "With H = V + W as written (γ_V = γ), V counts only the newest sample once "
             "more, against the winner's statistics of hundreds of samples (they forget "
-            "0.999 per unit of weight), so it hardly speeds the winner's response: the "
+            f"{FORGET:g} per unit of weight), so it hardly speeds the winner's response: the "
             "units forget the old map no faster than W's forgetting lets them. "
             + (
                 "Weighting V more (tuned γ_V/γ) buys the adaptation and keeps the memory."

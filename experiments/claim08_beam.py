@@ -19,7 +19,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._common import Context, Number, Result, band, pyplot, save_figure, settled, spread
+from experiments._common import (
+    Context,
+    Number,
+    Result,
+    case_panel,
+    pyplot,
+    save_figure,
+    settled,
+    spread,
+)
 from experiments._scenes import against_oracle
 from sensorimotor import defaults
 from sensorimotor.perception.shape import curvature_and_angle
@@ -59,21 +68,9 @@ def run(ctx: Context) -> Result:
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    ax = axes[0]
-    k = np.arange(steps + 1)
-    for name in names:
-        q1, med, q3 = band([r["errors"] for r in runs[name]])
-        c = conv[name]
-        ax.semilogy(k, med, label=f"{name}: {c['median'] or 0:.0f} steps, {c['n']} reached")
-        ax.fill_between(k, q1, q3, alpha=0.2)
-    ax.axhline(BOUND, color="k", ls="--", lw=1, label=f"bound {BOUND:g}")
-    ax.axhline(floor["median"], color="grey", ls=":", lw=1, label="noise floor (oracle)")
-    ax.set(
-        xlabel="step (50 ms)",
-        ylabel="true ‖(y − y*)/s‖ (κ in 1/m, θ in 0.1 rad)",
-        title=f"{len(ctx.report_seeds)} reachable targets (median, IQR)",
+    case_panel(
+        axes[0], runs, conv, BOUND, floor["median"], "true ‖(y − y*)/s‖ (κ in 1/m, θ in 0.1 rad)"
     )
-    ax.legend(fontsize=7)
     ax = axes[1]
     # the first report seed whose run converged (or the first, if none did)
     r0 = next(
@@ -106,16 +103,10 @@ def run(ctx: Context) -> Result:
         xlabel="x (m, world)",
         ylabel="z (m, world)",
         aspect="equal",
-        title=f"the backbone, side view (seed {r0['seed']}, distributed from Â = 0)",
+        title=f"the backbone, side view (seed {r0['seed']}, from Â = 0)\n"
+        "(κ, θ) are servoed, not the shape: n = 4 > m = 2",
     )
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2))
-    ax.text(
-        0.02,
-        0.03,
-        "(κ, θ) are servoed, not the whole shape:\nn = 4 > m = 2 leaves two directions free",
-        transform=ax.transAxes,
-        fontsize=7,
-    )
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3))
     figure = save_figure(fig, ctx.figure_path(SLUG))
 
     d, o, ob = (conv[n] for n in names)

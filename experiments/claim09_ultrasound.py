@@ -20,7 +20,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._common import Context, Number, Result, band, pyplot, save_figure, settled, spread
+from experiments._common import (
+    Context,
+    Number,
+    Result,
+    case_panel,
+    pyplot,
+    save_figure,
+    settled,
+    spread,
+)
 from experiments._scenes import against_oracle, true_features
 from sensorimotor import defaults
 from sensorimotor.scenes import UltrasoundScene, make_scene
@@ -93,22 +102,14 @@ def run(ctx: Context) -> Result:
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"width_ratios": [2, 1, 1]})
-    ax = axes[0]
-    k = np.arange(steps + 1)
-    for name in names:
-        q1, med, q3 = band([r["errors"] for r in runs[name]])
-        c = conv[name]
-        ax.semilogy(k, med, label=f"{name}: {c['median'] or 0:.0f} steps, {c['n']} reached")
-        ax.fill_between(k, q1, q3, alpha=0.2)
-    ax.axhline(BOUND, color="k", ls="--", lw=1, label=f"bound {BOUND:g}")
-    if floor["median"] is not None:
-        ax.axhline(floor["median"], color="grey", ls=":", lw=1, label="noise floor (oracle)")
-    ax.set(
-        xlabel="step (50 ms)",
-        ylabel="true ‖(y − y*)/s‖ (μ/10 px, φ/2 N, ω/0.05 rad)",
-        title=f"{len(ctx.report_seeds)} reachable targets (median, IQR)",
+    case_panel(
+        axes[0],
+        runs,
+        conv,
+        BOUND,
+        floor["median"],
+        "true ‖(y − y*)/s‖ (μ/10 px, φ/2 N, ω/0.05 rad)",
     )
-    ax.legend(fontsize=7)
     for ax, group, ylabel in (
         (axes[1], ("stiffness", "image_scale"), "estimate / truth − 1 (%)"),
         (axes[2], ("inclusion_offset", "omega_offset"), "estimate − truth (mm, mrad)"),
@@ -185,7 +186,8 @@ def run(ctx: Context) -> Result:
     why = (
         "The servo's own motions are what the model learns from: once converged the probe "
         "barely moves along p_z, so Hooke's slope rests on the approach alone, and a "
-        "window of 50 samples of millimetre presses with 0.05 N of force noise leaves it "
+        f"window of {defaults.METHODS['parametric']['window']} samples of millimetre presses "
+        f"with {UltrasoundScene.sensors['force']().noise[0]:g} N of force noise leaves it "
         "loose. Claim 6 excites it on purpose and gets nearer."
         if not criteria[1][1]
         else ""

@@ -116,7 +116,7 @@ def run(ctx: Context) -> Result:
             ax.bar(np.arange(3) + (i - 1) * width, med, width, yerr=[lo, hi], capsize=3, label=name)
         ax.set_xticks(np.arange(3), [f"σ = {s:g} px" for s in SIGMAS])
         ax.set(ylabel=label, yscale="log")
-        ax.legend()
+    axes[0].legend(loc="upper left")
     axes[0].set_title("error (median, IQR)")
     axes[1].set_title("jitter (median, IQR)")
     ax = axes[2]
