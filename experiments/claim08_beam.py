@@ -147,12 +147,28 @@ def run(ctx: Context) -> Result:
             ratio is not None and ratio <= 3.0,
         ),
     ]
-    why = ""
+    why = []
+    missed = [r for r in runs[names[0]] if settled(r["errors"], BOUND) is None]
+    if missed:
+        pinned = sum(r["counts"]["probes"] > 0 for r in missed)
+        why.append(
+            f"Of the {len(missed)} targets the units did not reach, {pinned} ended pinned at "
+            "a workspace bound (the servo's probes inwards, counted, did not free it): "
+            "there a coordinate cannot move, so its column of Â, learned from scratch, is "
+            "never corrected, and a wrong-signed one keeps pushing the robot into the "
+            "bound."
+            + (
+                " The oracle, with the true Jacobian, reached every target."
+                if conv[names[1]]["n"] == len(ctx.report_seeds)
+                else ""
+            )
+        )
     if ratio is not None and ratio < 1:
-        why = (
+        why.append(
             "Faster than the oracle at the same gain: the units' Â from scratch "
             "under-scales the true Jacobian, so the same λ takes longer steps."
         )
+    why = " ".join(why)
     return Result(
         NUMBER,
         SLUG,

@@ -183,15 +183,25 @@ def run(ctx: Context) -> Result:
             and err["omega_offset"]["median"] < 0.02,
         ),
     ]
-    why = (
-        "The servo's own motions are what the model learns from: once converged the probe "
-        "barely moves along p_z, so Hooke's slope rests on the approach alone, and a "
-        f"window of {defaults.METHODS['parametric']['window']} samples of millimetre presses "
-        f"with {UltrasoundScene.sensors['force']().noise[0]:g} N of force noise leaves it "
-        "loose. Claim 6 excites it on purpose and gets nearer."
-        if not criteria[1][1]
-        else ""
-    )
+    why = []
+    if not criteria[1][1]:
+        why.append(
+            "The servo's own motions are what the model learns from: once converged the "
+            "probe barely moves along p_z, so Hooke's slope rests on the approach alone, and "
+            f"a window of {defaults.METHODS['parametric']['window']} samples of millimetre "
+            f"presses with {UltrasoundScene.sensors['force']().noise[0]:g} N of force noise "
+            "leaves it loose. Claim 6 excites it on purpose and gets nearer."
+        )
+    if not criteria[2][1]:
+        why.append(
+            "The image scale comes out "
+            + ("over" if np.median(rel["image_scale"]) > 0 else "under")
+            + "-estimated; why is not established here (the same window sees little "
+            "lateral motion once converged, and μ's speckle is Rayleigh, not Gaussian)."
+        )
+    if not criteria[0][1]:
+        why.append("Targets the oracle reaches and the model does not are a defect to find.")
+    why = " ".join(why)
     return Result(
         NUMBER,
         SLUG,

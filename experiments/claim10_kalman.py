@@ -160,6 +160,21 @@ def run(ctx: Context) -> Result:
             all(u_r[s] <= 1.0 for s in SIGMAS),
         ),
     ]
+    why = []
+    if not criteria[1][1]:
+        q = PlanarScene.priors.Q
+        why.append(
+            "The filter lets Â wander each step by the process noise the scene's priors "
+            f"declare (Q = {q[0]:g} per step and column, in the scaled units), which a tuned "
+            "small Γ does not: it is more accurate and less smooth. A smaller Q would "
+            "smooth it; the experiment runs the library's defaults untuned, as stated."
+        )
+    if not criteria[2][1]:
+        why.append(
+            f"Declared {UNDER:g}× too small in σ, the noise makes the filter trust each "
+            f"sample {UNDER**2:g}× too much: its update nears Broyden's at Γ = 1."
+        )
+    why = " ".join(why)
     return Result(
         NUMBER,
         SLUG,
@@ -174,5 +189,6 @@ def run(ctx: Context) -> Result:
         criteria=criteria,
         numbers=numbers,
         figure=figure,
+        why=why,
         extra={"broyden_gain": {str(k): v for k, v in gains.items()}},
     )
