@@ -162,6 +162,7 @@ def run(ctx: Context) -> Result:
         )
     d, b, k = (g_end[m]["median"] for m in METHODS)
     nd, nb = needed["distributed"]["median"], needed["broyden"]["median"]
+    n_runs = len(by["distributed"])
     criteria = [
         (
             f"the units keep local knowledge: after {samples} samples their error at the "
@@ -170,11 +171,14 @@ def run(ctx: Context) -> Result:
             d < 0.75 * min(b, k),
         ),
         (
-            f"they need more data: their local error stays under {LOCAL_BOUND} "
-            + (f"after {nd:g} samples (median" if nd is not None else "in none of the runs (")
-            + f"; {needed['distributed']['missing']} runs never), Broyden's "
-            + (f"after {nb:g}" if nb is not None else "never"),
-            nb is not None and (nd is None or nd > nb),
+            f"they need more data: the units' local error comes to stay under {LOCAL_BOUND} "
+            f"in {needed['distributed']['n']} of {n_runs} runs"
+            + (f" (after {nd:g} samples, median of those)" if nd is not None else "")
+            + f", Broyden's in {needed['broyden']['n']}"
+            + (f" (after {nb:g})" if nb is not None else ""),
+            nb is not None
+            and needed["distributed"]["n"] <= needed["broyden"]["n"]
+            and (nd is None or nd >= nb),
         ),
         (
             f"with no prior model (Â = 0 at the start) the units still learn the beam: "
