@@ -152,12 +152,13 @@ def run(ctx: Context) -> Result:
     }
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [2, 1]})
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), gridspec_kw={"width_ratios": [2, 1.3]})
     ax = axes[0]
     k = np.arange(3 * PHASE)
     for m in METHODS:
         q1, med, q3 = band([r["errors"] for r in by[m]])
-        ax.semilogy(k, med, label=m)
+        # combined and distributed nearly coincide here: the one dashed over the other
+        ax.semilogy(k, med, ls="--" if m == "combined" else "-", label=m)
         ax.fill_between(k, q1, q3, alpha=0.2)
     for p, name in enumerate(("A", "B", "A again")):
         ax.axvline(p * PHASE, color="k", lw=0.8, ls=":")
@@ -176,7 +177,9 @@ def run(ctx: Context) -> Result:
         [held[m]["q3"] - held[m]["median"] for m in METHODS],
     ]
     ax.bar(pos, med, yerr=err, capsize=4, color=["C0", "C1", "C2", "C3"])
-    ax.set_xticks(pos, [f"{m}\n({GRID[m][0]} {best[m]})" if best[m] else m for m in METHODS])
+    ax.set_xticks(
+        pos, [f"{m}\n({GRID[m][0]} {best[m]})" if best[m] else m for m in METHODS], fontsize=7
+    )
     ax.set(ylabel="error of the Â held for A, on return", title="what is remembered of A")
     figure = save_figure(fig, ctx.figure_path(SLUG))
 
