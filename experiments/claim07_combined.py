@@ -6,9 +6,10 @@ Two tours of claim 4's setting (the planar arm's tip, σ = 1 px, scaled features
 - **memory**: A → B → A, as in claim 4: what each method holds for A on its return;
 - **adaptation**: A for :data:`~experiments.claim04_memory.PHASE` steps, then the camera
   rolls 20° about its optical axis and the walk stays in A: the lag (steps until the
-  error at the current pose is back below halfway from its value at the roll to its
-  level before it, a 5-step running median) and the mean error over the 100 steps
-  after the roll.
+  error at the current pose, a 5-step running median, is back within
+  :data:`RECOVERED` × its level over the 50 steps before the roll; the whole phase if
+  it never is) and the mean error over the 100 steps after the roll.  (A lag measured
+  from each method's own jump would favour a method that jumps higher.)
 
 Grids and Broyden's Γ are claim 4's, tuned the same way on the tuning seeds.
 """
@@ -32,12 +33,16 @@ METHODS = ("broyden", "distributed", "combined", "combined, γ_V tuned")
 WEIGHTS = (1.0, 10.0, 100.0, 1000.0)
 
 
-def lag(errors, at: int) -> int | None:
+#: The error counts as recovered within this factor of its level before the roll.
+RECOVERED = 1.5
+
+
+def lag(errors, at: int) -> int:
     e = np.asarray(errors)
-    before, jump = float(e[at - 50 : at].mean()), float(e[at])
+    before = float(e[at - 50 : at].mean())
     smooth = np.array([np.median(e[k : k + 5]) for k in range(at, len(e) - 4)])
-    back = np.flatnonzero(smooth <= 0.5 * (jump + before))
-    return int(back[0]) if back.size else None
+    back = np.flatnonzero(smooth <= RECOVERED * before)
+    return int(back[0]) if back.size else len(e) - at
 
 
 def run(ctx: Context) -> Result:
@@ -80,7 +85,8 @@ def run(ctx: Context) -> Result:
     k = np.arange(-100, P)
     for m in METHODS:
         q1, med, q3 = band([r["errors"][P - 100 :] for r in adapt if r["method"] == m])
-        axes[0].semilogy(k, med, label=f"{m} (lag {lags[m]['median']:g} steps)")
+        style = "--" if m == "combined" else "-"  # it and the units alone nearly coincide
+        axes[0].semilogy(k, med, ls=style, label=f"{m} (lag {lags[m]['median']:g} steps)")
         axes[0].fill_between(k, q1, q3, alpha=0.2)
     axes[0].axvline(0, color="k", lw=0.8, ls=":")
     axes[0].set(
@@ -123,16 +129,15 @@ def run(ctx: Context) -> Result:
             f"against {lg['distributed']:g} (Broyden: {lg['broyden']:g}); mean error after "
             f"the roll {after['combined']['median']:.3g} against "
             f"{after['distributed']['median']:.3g}",
-            lg["combined"] is not None
-            and lg["distributed"] is not None
-            and lg["combined"] < 0.8 * lg["distributed"],
+            lg["combined"] < 0.8 * lg["distributed"]
+            and after["combined"]["median"] <= after["distributed"]["median"],
         ),
         (
             f"with V weighted γ_V/γ = {weight:g} (tuned), combined both adapts (lag "
             f"{lg[T]:g} steps, error after the roll {after[T]['median']:.3g}) and keeps A "
             f"(held error {h[T]:.3g})",
-            lg[T] is not None
-            and lg[T] < 0.8 * lg["distributed"]
+            lg[T] < 0.8 * lg["distributed"]
+            and after[T]["median"] <= after["distributed"]["median"]
             and h[T] <= 1.25 * h["distributed"],
         ),
     ]
