@@ -9,7 +9,8 @@ pixel.  Â starts from the true Jacobian rotated by 35° and scaled by 0.6.  At 
 - **Jacobian error**: ‖Â − A‖/‖A‖ against the true Jacobian at the current pose,
   averaged over the :data:`STEADY` steps before the change (learned, not yet changed);
 - **lag**: steps after the change until the error (a 5-step running median) is back
-  below halfway from its value just after the change to its steady level;
+  within :data:`RECOVERED` × its own steady level (halfway from each run's own jump
+  would favour the gain whose first update already undid most of it);
 - **secant residual**: ‖Â_{t+1}u − δ‖/‖δ‖ right after each update.
 """
 
@@ -33,6 +34,8 @@ SIGMAS = (0.0, 0.25, 1.0, 2.0)
 STEP = 0.02  # rad per exploration step
 CHANGE, STEADY, AFTER = 800, 300, 400
 ROLL = np.radians(30.0)
+#: The error counts as recovered within this factor of its steady level before the roll.
+RECOVERED = 1.5
 
 
 def crude(A):
@@ -59,9 +62,8 @@ def one(gain: float, sigma: float, seed: int) -> dict:
         errors.append(relative_error(est.jacobian, pm.jacobian(x)))
     e = np.array(errors)
     steady = float(e[CHANGE - STEADY : CHANGE].mean())
-    jump = float(e[CHANGE])
     smooth = np.array([np.median(e[k : k + 5]) for k in range(CHANGE, len(e) - 4)])
-    back = np.flatnonzero(smooth <= 0.5 * (jump + steady))
+    back = np.flatnonzero(smooth <= RECOVERED * steady)
     return {
         "gain": gain,
         "sigma": sigma,
