@@ -125,10 +125,10 @@ def test_a_reset_to_zeros_in_a_running_stack_explores_then_reaches_a_new_target(
         assert ok and reply["A0"] == [[0.0, 0.0], [0.0, 0.0]] and reply["A0_source"] == "given"
         stack.client.put(stack.key("controller/target"), json.dumps({"target": home}))
         st, est = _converged(stack, ["u1", "v1"], timeout=90)
-        # Both columns probed (the counter), and learned.  (``explored`` can lose one: a
-        # Jacobian message from before the estimator saw a probe says the column is
-        # unknown again, which the servo takes for a reset and starts that column's
-        # bookkeeping afresh; seen once under load, 1 run in 3.)
+        # Both columns probed (the counter), and learned.  (``explored`` lost q2 once, in
+        # 1 CI run of 3, under load: the servo starts a column's bookkeeping afresh when
+        # the estimator reports it unknown after known, as a lagging message might; the
+        # cause is not established.)
         assert st["counts"]["explorations"] >= 2 and set(st["explored"]) <= {"q1", "q2"}
         assert est["unknown_columns"] == [] and np.all(np.abs(est["jacobian"]) > 0)
         np.testing.assert_allclose(st["target"], home)
