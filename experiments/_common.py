@@ -110,15 +110,6 @@ def spread(values: Iterable[float | None]) -> dict[str, float | int | None]:
     }
 
 
-def fmt(s: dict, digits: int = 3, unit: str = "") -> str:
-    """``median [q1, q3]`` of a :func:`spread`, with the runs missing."""
-    if s["median"] is None:
-        return f"none of {s['missing']}"
-    u = f" {unit}" if unit else ""
-    out = f"{s['median']:.{digits}g}{u} [{s['q1']:.{digits}g}, {s['q3']:.{digits}g}]"
-    return out + (f" ({s['missing']} never)" if s["missing"] else "")
-
-
 def band(curves: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q1, median, q3) per step of equal-length curves, one per seed."""
     C = np.asarray(curves, dtype=float)

@@ -199,7 +199,8 @@ def run(ctx: Context) -> Result:
         method=(
             f"parametric model from Â = 0 (library defaults: least squares over a window "
             f"of 50), random exploration about home; tissue ×2 at step {s}, camera turned "
-            f"3° unannounced at step {r}, {e} steps; {len(runs)} report seeds; nothing tuned"
+            f"3° unannounced at step {r}, {e} steps; {len(runs)} report seeds; nothing tuned; "
+            "the inclusion's location and the image scale are recovered in claim 9"
         ),
         criteria=criteria,
         numbers=numbers,
