@@ -7,6 +7,10 @@
     sensorimotor target 160,12,-0.05              set y* (JSON over Zenoh; errors shown)
     sensorimotor relocate camera --rotate 0,0,0.3 [--about 0.64,0,0.3] [--silent]
     sensorimotor swap camera tracker              docker compose: stop one, start the other
+    sensorimotor echo robot/state [--count N]     any key, decoded, one JSON line a message
+    sensorimotor hz robot/state [--seconds 5]     how often a key is published
+
+With no router at ``--router`` a bus command says so in one line and exits 1.
 
 ``up`` runs the stack as local processes: a Zenoh router on ``--router`` and then each
 service, as ``python -m services.<name>.main``, every line of their output prefixed with
@@ -441,6 +445,74 @@ def cmd_status(a) -> int:
     return 0
 
 
+def _bus_key(a, key: str) -> str:
+    """``key`` under the robot's prefix (``robot/state``), or whole when it names one."""
+    from sensorimotor.keys import ROOT, Keys
+
+    return key if key.startswith(ROOT + "/") else f"{Keys(a.robot).prefix}/{key}"
+
+
+def _samples(a, key: str, seconds: float | None, count: int | None):
+    """(wall time, key, encoding, payload) of each sample on ``key``, as they come, for
+    ``seconds`` (None: until Ctrl-C) or ``count`` samples.  The subscriber's callback
+    only queues: the printing happens here."""
+    import queue
+    import time
+
+    q: queue.Queue = queue.Queue(maxsize=10_000)
+
+    def on_sample(s):
+        try:
+            q.put_nowait((time.monotonic(), str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+        except queue.Full:  # a reader too slow for the stream: drop, never block zenoh
+            pass
+
+    with _client(a) as session:
+        sub = session.declare_subscriber(_bus_key(a, key), on_sample)
+        try:
+            end = None if seconds is None else time.monotonic() + seconds
+            n = 0
+            while (end is None or time.monotonic() < end) and (count is None or n < count):
+                try:
+                    item = q.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                n += 1
+                yield item
+        finally:
+            sub.undeclare()
+
+
+def cmd_echo(a) -> int:
+    """One JSON line per message on KEY, decoded (msgpack or JSON)."""
+    import json
+
+    from sensorimotor.messages import decode_any
+
+    for _, key, encoding, payload in _samples(a, a.key, a.seconds, a.count):
+        line = {"key": key, "encoding": encoding, "message": decode_any(payload)}
+        print(json.dumps(line, default=str), flush=True)
+    return 0
+
+
+def cmd_hz(a) -> int:
+    """How often KEY is published: messages per second over a window, and the intervals."""
+    import numpy as np
+
+    times = [t for t, *_ in _samples(a, a.key, a.seconds, None)]
+    if len(times) < 2:
+        print(f"{a.key}: {len(times)} messages in {a.seconds:g} s (too few for a rate)")
+        return 1
+    dt = np.diff(times)
+    rate = (len(times) - 1) / (times[-1] - times[0])
+    print(
+        f"{a.key}: {rate:.1f} Hz over {len(times)} messages; interval mean "
+        f"{1e3 * dt.mean():.1f} ms, min {1e3 * dt.min():.1f}, max {1e3 * dt.max():.1f}, "
+        f"std {1e3 * dt.std():.1f}"
+    )
+    return 0
+
+
 def _fmt(v) -> str:
     if v is None:
         return "—"
@@ -627,6 +699,19 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_arguments(ex)
     ex.set_defaults(func=cmd_explore)
 
+    ec = sub.add_parser("echo", help="print each message on a key, decoded, one JSON line each")
+    ec.add_argument("key", help="e.g. robot/state, sensors/*/features (under the robot)")
+    ec.add_argument("--count", type=int, help="stop after this many messages")
+    ec.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
+    _bus_arguments(ec)
+    ec.set_defaults(func=cmd_echo)
+
+    hz = sub.add_parser("hz", help="how often a key is published")
+    hz.add_argument("key", help="e.g. robot/state (under the robot)")
+    hz.add_argument("--seconds", type=float, default=5.0, help="window (default 5 s)")
+    _bus_arguments(hz)
+    hz.set_defaults(func=cmd_hz)
+
     sw = sub.add_parser("swap", help="docker compose: stop a sensor container, start another")
     sw.add_argument("old", help="service to stop, e.g. camera")
     sw.add_argument("new", help="service to start, e.g. tracker")
@@ -641,6 +726,14 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `sensorimotor status | head`
         sys.stderr.close()
         return 0
+    except ConnectionError as exc:  # no router: one line, not a traceback
+        print(
+            f"sensorimotor {a.command}: no stack at {getattr(a, 'router', '?')}: {exc}",
+            file=sys.stderr,
+        )
+        return 1
+    except KeyboardInterrupt:  # Ctrl-C ends an echo or hz
+        return 130
 
 
 if __name__ == "__main__":

@@ -529,6 +529,30 @@ def check_request(request: dict[str, Any], ops: dict[str, tuple[str, ...]]) -> s
     return op
 
 
+#: The encoding every put and reply carries (a Zenoh encoding's string), so that tools
+#: that do not know this schema (the upstream ``z_sub``, recorders) can decode them.
+MSGPACK = "application/msgpack"
+JSON = "application/json"
+
+
+def reply_encoding(fmt: str | None) -> str:
+    """The encoding of :func:`reply_payload` for ``fmt``."""
+    return JSON if fmt == "json" else MSGPACK
+
+
+def decode_any(payload: bytes) -> Any:
+    """Any payload on the bus, for tools that print it: msgpack (within the limits), else
+    JSON, else the text itself; typed arrays become nested lists."""
+    try:
+        return _jsonable(_unpack(_bounded(payload)))
+    except INPUT_ERRORS:
+        pass
+    try:
+        return json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        return payload.decode(errors="replace")
+
+
 def reply_payload(body: dict[str, Any], fmt: str | None) -> bytes:
     """Encode a reply as JSON (``fmt == "json"``) or msgpack (default)."""
     body = _plain(body)

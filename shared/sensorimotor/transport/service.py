@@ -22,10 +22,14 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import zenoh
+
 from sensorimotor.messages import (
     INPUT_ERRORS,
+    MSGPACK,
     parse_request,
     query_format,
+    reply_encoding,
     reply_payload,
 )
 from sensorimotor.transport.bus import RateLimitedLog, StopSignal, open_session
@@ -94,7 +98,9 @@ class Endpoints:
 
     def publisher(self, key: str):
         if key not in self._publishers:
-            self._publishers[key] = self.session.declare_publisher(key)
+            self._publishers[key] = self.session.declare_publisher(
+                key, encoding=zenoh.Encoding(MSGPACK)
+            )
             self._declared.append(self._publishers[key])
         return self._publishers[key]
 
@@ -151,9 +157,10 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
             if key not in _REFUSALS:
                 _REFUSALS[key] = RateLimitedLog(logger)
             _REFUSALS[key].warning("%s: request refused (%d bytes): %.200s", key, size, why)
-            query.reply_err(reply_payload({"ok": False, "error": why}, fmt))
+            encoding = zenoh.Encoding(reply_encoding(fmt))
+            query.reply_err(reply_payload({"ok": False, "error": why}, fmt), encoding=encoding)
             return False
-        query.reply(key, reply_payload(body, fmt))
+        query.reply(key, reply_payload(body, fmt), encoding=zenoh.Encoding(reply_encoding(fmt)))
         return True
     finally:
         query.drop()

@@ -1,0 +1,79 @@
+"""Tools that do not know the schema can read the bus: every put and reply carries its
+encoding, and ``sensorimotor echo`` / ``hz`` decode and time any key."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sensorimotor.transport.local import free_port
+from tests.integration.conftest import ROOT, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def sim(procs):
+    procs.start("sim", "--scene", "planar", "--mode", "lockstep")
+    procs.connect()
+    procs.wait_alive("router", "sim")
+    return procs
+
+
+def cli(procs, *args, timeout=60):
+    return subprocess.run(
+        [sys.executable, "-m", "sensorimotor.cli", *args]
+        + ([] if procs is None else ["--robot", procs.robot, "--router", procs.endpoint]),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_puts_and_replies_carry_their_encoding(sim):
+    seen = []
+    sub = sim.client.declare_subscriber(sim.key("robot/state"), lambda s: seen.append(s))
+    try:
+        # an idle lockstep sim republishes its state every 0.5 s
+        wait_for(lambda: seen, 10, "a robot state")
+    finally:
+        sub.undeclare()
+    assert str(seen[0].encoding) == "application/msgpack"
+    request = json.dumps({"op": "status"})
+    for selector, encoding in (("?format=json", "application/json"), ("", "application/msgpack")):
+        replies = list(sim.client.get(sim.key("sim/control") + selector, payload=request))
+        assert replies and replies[0].ok is not None
+        assert str(replies[0].ok.encoding) == encoding
+    # a refusal, too
+    replies = list(sim.client.get(sim.key("sim/control") + "?format=json", payload=b"{"))
+    assert replies[0].err is not None and str(replies[0].err.encoding) == "application/json"
+    assert json.loads(replies[0].err.payload.to_bytes())["ok"] is False
+
+
+def test_echo_prints_each_message_decoded_and_hz_its_rate(sim):
+    out = cli(sim, "echo", "robot/state", "--count", "3")
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(line) for line in out.stdout.splitlines()]
+    assert len(lines) == 3
+    for line in lines:
+        assert line["key"] == sim.key("robot/state")
+        assert line["encoding"] == "application/msgpack"
+        assert line["message"]["kind"] == "robot_state" and len(line["message"]["x"]) == 2
+    # the idle lockstep sim republishes every 0.5 s: 2 Hz
+    out = cli(sim, "hz", "robot/state", "--seconds", "3")
+    assert out.returncode == 0, out.stderr
+    rate = float(out.stdout.split(": ", 1)[1].split(" Hz")[0])
+    assert 1.5 <= rate <= 2.5, out.stdout
+
+
+def test_with_no_stack_the_cli_says_so_in_one_line():
+    nowhere = f"tcp/127.0.0.1:{free_port()}"
+    for args in (["echo", "robot/state", "--count", "1"], ["target", "1,2"]):
+        out = cli(None, *args, "--router", nowhere)
+        assert out.returncode == 1
+        assert "Traceback" not in out.stderr
+        assert out.stderr.strip().count("\n") == 0 and f"no stack at {nowhere}" in out.stderr
