@@ -530,7 +530,7 @@ def check_request(request: dict[str, Any], ops: dict[str, tuple[str, ...]]) -> s
 
 
 #: The encoding every put and reply carries (a Zenoh encoding's string), so that tools
-#: that do not know this schema (the upstream ``z_sub``, recorders) can decode them.
+#: that do not know this schema but read encodings (recorders, viewers) can decode them.
 MSGPACK = "application/msgpack"
 JSON = "application/json"
 
