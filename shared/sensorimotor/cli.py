@@ -9,6 +9,7 @@
     sensorimotor swap camera tracker              docker compose: stop one, start the other
     sensorimotor echo robot/state [--count N]     any key, decoded, one JSON line a message
     sensorimotor hz robot/state [--seconds 5]     how often a key is published
+    sensorimotor schemas [--out docs/schemas] [--check]   each message kind's JSON Schema
 
 With no router at ``--router`` a bus command says so in one line and exits 1.
 
@@ -513,6 +514,33 @@ def cmd_hz(a) -> int:
     return 0
 
 
+def cmd_schemas(a) -> int:
+    """Write (or ``--check``) the JSON Schema of every message kind in ``--out``."""
+    import json
+
+    from sensorimotor.messages import SCHEMAS, json_schema
+
+    out = Path(a.out)
+    stale = []
+    for kind in SCHEMAS:
+        path = out / f"{kind}.schema.json"
+        text = json.dumps(json_schema(kind), indent=2, ensure_ascii=False) + "\n"
+        if a.check:
+            if not path.is_file() or path.read_text() != text:
+                stale.append(str(path))
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+    if stale:
+        print(
+            f"sensorimotor schemas: not what messages.py says: {', '.join(stale)}", file=sys.stderr
+        )
+        return 1
+    if not a.check:
+        print(f"wrote {len(SCHEMAS)} schemas in {out}")
+    return 0
+
+
 def _fmt(v) -> str:
     if v is None:
         return "—"
@@ -711,6 +739,11 @@ def build_parser() -> argparse.ArgumentParser:
     hz.add_argument("--seconds", type=float, default=5.0, help="window (default 5 s)")
     _bus_arguments(hz)
     hz.set_defaults(func=cmd_hz)
+
+    sc = sub.add_parser("schemas", help="write the JSON Schema of every message kind")
+    sc.add_argument("--out", default="docs/schemas", help="folder (default docs/schemas)")
+    sc.add_argument("--check", action="store_true", help="exit 1 unless they are up to date")
+    sc.set_defaults(func=cmd_schemas)
 
     sw = sub.add_parser("swap", help="docker compose: stop a sensor container, start another")
     sw.add_argument("old", help="service to stop, e.g. camera")

@@ -38,6 +38,15 @@ class MessageError(ValueError):
 
 
 # ----------------------------------------------------------------- field checkers
+# Each checker carries ``schema``: the JSON Schema of what it accepts (json_schema).
+def _described(schema: dict[str, Any]) -> Callable[[Callable], Callable]:
+    def mark(check: Callable) -> Callable:
+        check.schema = schema
+        return check
+
+    return mark
+
+
 def _array(*shape: int | None) -> Callable[[str, Any], np.ndarray]:
     def check(name, value):
         try:
@@ -45,33 +54,40 @@ def _array(*shape: int | None) -> Callable[[str, Any], np.ndarray]:
         except ValueError as exc:
             raise MessageError(str(exc)) from exc
 
+    dims = "(" + ", ".join("k" if s is None else str(s) for s in shape) + ")" if shape else "any"
+    check.schema = {"$ref": "#/$defs/array", "description": f"a typed array of shape {dims}"}
     return check
 
 
+@_described({"type": "string"})
 def _str(name, value):
     if not isinstance(value, str):
         raise MessageError(f"{name}: expected a string, got {type(value).__name__}")
     return value
 
 
+@_described({"type": "boolean"})
 def _bool(name, value):
     if not isinstance(value, bool):
         raise MessageError(f"{name}: expected true or false, got {value!r}")
     return value
 
 
+@_described({"type": "number", "description": "finite"})
 def _float(name, value):
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise MessageError(f"{name}: expected a finite number, got {value!r}")
     return float(value)
 
 
+@_described({"type": "integer"})
 def _int(name, value):
     if isinstance(value, bool) or not isinstance(value, int):
         raise MessageError(f"{name}: expected an integer, got {value!r}")
     return value
 
 
+@_described({"type": "array", "items": {"type": "string"}})
 def _names(name, value):
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
         raise MessageError(f"{name}: expected a list of strings")
@@ -84,6 +100,7 @@ def _map(of: Callable) -> Callable:
             raise MessageError(f"{name}: expected a map")
         return {str(k): of(f"{name}.{k}", v) for k, v in value.items()}
 
+    check.schema = {"type": "object", "additionalProperties": of.schema}
     return check
 
 
@@ -92,9 +109,11 @@ def _optional(of: Callable) -> Callable:
         return None if value is None else of(name, value)
 
     check.optional = True
+    check.schema = {"anyOf": [of.schema, {"type": "null"}]}
     return check
 
 
+@_described({})
 def _any(name, value):
     return value
 
@@ -153,6 +172,57 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "unknown": _optional(_names),
     },
 }
+
+
+#: The key (under ``sensorimotor/<robot>/``) each message kind is put on.
+KIND_KEYS = {
+    "robot_state": "robot/state",
+    "world_state": "world/state",
+    "command": "robot/command",
+    "features": "sensors/<sensor>/features",
+    "jacobian": "estimator/jacobian",
+}
+#: The header every message carries (``encode``), with its JSON Schema.
+HEADER: dict[str, dict[str, Any]] = {
+    "v": {"const": SCHEMA_VERSION, "description": "schema version"},
+    "kind": {"type": "string"},
+    "t": {"type": "number", "description": "sim time, s"},
+    "seq": {"type": "integer"},
+    "source": {"type": "string", "description": "the producing service"},
+}
+#: A typed array (:mod:`sensorimotor.arrays`): nested lists in JSON, raw float64 bytes
+#: (``dtype`` "<f8") on the hot msgpack paths.
+ARRAY_SCHEMA = {
+    "type": "object",
+    "required": ["shape", "data"],
+    "properties": {
+        "shape": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+        "dtype": {"const": arrays.DTYPE},
+        "data": {"description": "a flat list of numbers, or the float64 bytes"},
+    },
+    "additionalProperties": False,
+}
+
+
+def json_schema(kind: str) -> dict[str, Any]:
+    """The JSON Schema (2020-12) of message ``kind``, from :data:`SCHEMAS`: the same
+    checkers that decode it describe it, so the two cannot drift apart."""
+    if kind not in SCHEMAS:
+        raise MessageError(f"kind: unknown message kind {kind!r}")
+    fields = SCHEMAS[kind]
+    props = {**HEADER, **{k: c.schema for k, c in fields.items()}}
+    props["kind"] = {"const": kind}
+    required = [*HEADER, *(k for k, c in fields.items() if not getattr(c, "optional", False))]
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": kind,
+        "description": f"sensorimotor {kind!r} message: msgpack on the bus, schema "
+        f"v{SCHEMA_VERSION}; on key {KIND_KEYS[kind]}",
+        "type": "object",
+        "required": required,
+        "properties": props,
+        "$defs": {"array": ARRAY_SCHEMA},
+    }
 
 
 def _check_features(fields: dict[str, Any]) -> None:

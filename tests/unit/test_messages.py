@@ -1,5 +1,7 @@
 """The message schema: encode, decode, and the hot-loop Encoder, against msgpack itself."""
 
+from pathlib import Path
+
 import msgpack
 import numpy as np
 import pytest
@@ -163,3 +165,100 @@ def test_a_known_request_gives_its_op():
 
     assert check_request({"op": "reset", "A0": "zeros"}, {"reset": ("A0",)}) == "reset"
     assert check_request({"op": "status"}, {"status": ()}) == "status"
+
+
+# ------------------------------------------------------------- JSON Schemas
+def _valid(value, schema: dict, defs: dict) -> bool:
+    """The subset of JSON Schema that json_schema emits: $ref, anyOf, const, type,
+    required, properties, additionalProperties, items."""
+    if "$ref" in schema:
+        return _valid(value, defs[schema["$ref"].rsplit("/", 1)[-1]], defs)
+    if "anyOf" in schema:
+        return any(_valid(value, s, defs) for s in schema["anyOf"])
+    if "const" in schema and value != schema["const"]:
+        return False
+    kind = schema.get("type")
+    if kind == "object":
+        if not isinstance(value, dict) or not set(schema.get("required", [])) <= set(value):
+            return False
+        props = schema.get("properties", {})
+        extra = schema.get("additionalProperties", True)
+        for k, v in value.items():
+            if k in props:
+                if not _valid(v, props[k], defs):
+                    return False
+            elif extra is False or (isinstance(extra, dict) and not _valid(v, extra, defs)):
+                return False
+        return True
+    if kind == "array":
+        return isinstance(value, list) and all(
+            _valid(v, schema.get("items", {}), defs) for v in value
+        )
+    checks = {
+        "string": lambda v: isinstance(v, str),
+        "boolean": lambda v: isinstance(v, bool),
+        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+        "null": lambda v: v is None,
+    }
+    return kind is None or checks[kind](value)
+
+
+def _examples() -> dict[str, bytes]:
+    """A real message of every kind, as its producer encodes it."""
+    from sensorimotor.logic.loop import world_state
+    from sensorimotor.scenes import make_scene
+    from sensorimotor.sensors import SensorSpec, make_sensor
+
+    scene = make_scene("planar")
+    x = np.array([0.3, 1.2, 0.1, -0.2])  # STATE's four task coordinates
+    tracker = make_sensor("tracker", "planar", SensorSpec())
+    reading = tracker.sample(world_state(scene, 1))
+    return {
+        "robot_state": encode(
+            "robot_state", t=0, seq=1, source="sim", x=x, x_target=x, q=x, x_min=x - 1, **STATE
+        ),
+        "world_state": encode("world_state", t=0, seq=1, source="sim", **scene.world_fields()),
+        "command": encode("command", t=0, seq=1, source="controller", u=np.zeros(2)),
+        "features": encode(
+            "features", t=0, seq=2, source=tracker.id, **tracker.features(reading).fields()
+        ),
+        "jacobian": encode(
+            "jacobian",
+            t=0,
+            seq=3,
+            source="estimator",
+            method="kalman",
+            features=["u1", "v1"],
+            names=["q1", "q2"],
+            jacobian=np.eye(2),
+            updates=4,
+            unknown=None,
+        ),
+    }
+
+
+def test_the_json_schemas_accept_real_messages_and_refuse_broken_ones():
+    from sensorimotor.messages import SCHEMAS, json_schema
+
+    examples = _examples()
+    assert set(examples) == set(SCHEMAS)
+    for kind, payload in examples.items():
+        schema = json_schema(kind)
+        body = msgpack.unpackb(payload, raw=False)
+        assert _valid(body, schema, schema["$defs"]), kind
+        # every field the producer wrote is described, and each required one matters
+        assert set(body) <= set(schema["properties"]), kind
+        for field in schema["required"]:
+            assert not _valid(
+                {k: v for k, v in body.items() if k != field}, schema, schema["$defs"]
+            ), (kind, field)
+        assert not _valid({**body, "kind": "other"}, schema, schema["$defs"])
+        assert not _valid({**body, "seq": "seven"}, schema, schema["$defs"])
+
+
+def test_the_schema_files_in_docs_are_what_messages_says():
+    from sensorimotor import cli
+
+    out = Path(__file__).resolve().parents[2] / "docs" / "schemas"
+    assert cli.main(["schemas", "--check", "--out", str(out)]) == 0
