@@ -3,7 +3,7 @@
     sensorimotor up [--scene beam|ultrasound|planar] [--method M] [--target y1,y2,...]
                     [--option KIND.NAME=VALUE] [--services a,b,...] [--lockstep|--realtime]
                     [--robot ID] [--router tcp/127.0.0.1:7447] [--no-router]
-    sensorimotor status [--json]                  what runs, the error, the estimate
+    sensorimotor status [--json] [--watch [S]]    what runs, the error, the estimate
     sensorimotor target 160,12,-0.05              set y* (JSON over Zenoh; errors shown)
     sensorimotor relocate camera --rotate 0,0,0.3 [--about 0.64,0,0.3] [--silent]
     sensorimotor swap camera tracker              docker compose: stop one, start the other
@@ -397,24 +397,38 @@ def _floats(name: str, text: str, size: int | None = None) -> list[float]:
 
 
 def cmd_status(a) -> int:
+    """The stack's state once, or with ``--watch`` refreshed in place until Ctrl-C (a
+    router that goes away ends it, in one line, as when there is none)."""
+    import contextlib
+    import io
+
+    with _client(a) as session:
+        if a.watch is None:
+            return _status(a, session)
+        while True:
+            text = io.StringIO()
+            with contextlib.redirect_stdout(text):
+                _status(a, session)
+            stamp = time.strftime("%H:%M:%S")
+            # home the cursor and clear the screen, then the whole frame at once
+            sys.stdout.write(f"\033[H\033[J{text.getvalue()}({stamp}, every {a.watch:g} s)\n")
+            sys.stdout.flush()
+            time.sleep(a.watch)
+
+
+def _status(a, session) -> int:
     import json
 
     from sensorimotor.keys import Keys
 
     k = Keys(a.robot)
-    try:
-        session = _client(a)
-    except ConnectionError as exc:
-        print(f"sensorimotor status: {exc}", file=sys.stderr)
-        return 1
-    with session:
-        alive = sorted(
-            str(r.ok.key_expr).rsplit("/", 1)[-1]
-            for r in session.liveliness().get(k.all_alive, timeout=3.0)
-            if r.ok is not None
-        )
-        ok_c, ctl = _query(session, k.controller_state)
-        ok_e, est = _query(session, k.estimator_state)
+    alive = sorted(
+        str(r.ok.key_expr).rsplit("/", 1)[-1]
+        for r in session.liveliness().get(k.all_alive, timeout=3.0)
+        if r.ok is not None
+    )
+    ok_c, ctl = _query(session, k.controller_state)
+    ok_e, est = _query(session, k.estimator_state)
     if a.json:
         print(json.dumps({"alive": alive, "controller": ctl, "estimator": est}, indent=2))
         return 0
@@ -693,6 +707,14 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="what runs, the controller's error, the estimate")
     _bus_arguments(st)
     st.add_argument("--json", action="store_true", help="the raw states as JSON")
+    st.add_argument(
+        "--watch",
+        type=float,
+        nargs="?",
+        const=1.0,
+        metavar="S",
+        help="refresh in place every S seconds (default 1) until Ctrl-C",
+    )
     st.set_defaults(func=cmd_status)
 
     tg = sub.add_parser("target", help="set the target y*")

@@ -72,8 +72,46 @@ def test_echo_prints_each_message_decoded_and_hz_its_rate(sim):
 
 def test_with_no_stack_the_cli_says_so_in_one_line():
     nowhere = f"tcp/127.0.0.1:{free_port()}"
-    for args in (["echo", "robot/state", "--count", "1"], ["target", "1,2"]):
+    for args in (["echo", "robot/state", "--count", "1"], ["target", "1,2"], ["status"]):
         out = cli(None, *args, "--router", nowhere)
         assert out.returncode == 1
         assert "Traceback" not in out.stderr
         assert out.stderr.strip().count("\n") == 0 and f"no stack at {nowhere}" in out.stderr
+
+
+def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
+    import signal
+    import time
+
+    for service in ("sim", "tracker", "estimator", "controller"):
+        procs.start(service, "--scene", "planar", *(["--mode", "lockstep"] * (service == "sim")))
+    procs.connect()
+    procs.wait_alive("sim", "tracker", "estimator", "controller", timeout=60)
+    watch = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sensorimotor.cli",
+            "status",
+            "--watch",
+            "0.5",
+            "--robot",
+            procs.robot,
+            "--router",
+            procs.endpoint,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(6.0)
+    watch.send_signal(signal.SIGINT)
+    out, err = watch.communicate(timeout=30)
+    assert watch.returncode == 130, err
+    frames = out.split("\033[H\033[J")[1:]
+    assert len(frames) >= 2, out
+    for frame in frames[:-1]:  # (the last may have been cut by Ctrl-C)
+        assert "alive controller, estimator, router, sim, tracker" in frame
+        assert "controller: " in frame and "estimator: " in frame and "every 0.5 s" in frame
+    assert "Traceback" not in err
