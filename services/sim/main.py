@@ -38,7 +38,7 @@ from sensorimotor.messages import (
     parse_request,
 )
 from sensorimotor.scenes import SCENES, make_scene, scene_class
-from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
+from sensorimotor.transport.bus import RateLimitedLog, SummaryLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, serve
 
 log = logging.getLogger("sim")
@@ -102,6 +102,7 @@ class Sim:
         self._commands: queue.Queue = queue.Queue(maxsize=1000)
         self._queries: queue.Queue = queue.Queue(maxsize=200)
         self._reject_log = RateLimitedLog(log)
+        self._clip_log = SummaryLog(log)
         self._state_payload = b""
         self._world_payload = b""
         # What never changes is packed once (see messages.Encoder): this runs every period.
@@ -192,7 +193,8 @@ class Sim:
             return False
         self.last_clipped = report.clipped
         if any(report.clipped.values()):
-            log.info("command clipped: %s", ", ".join(k for k, v in report.clipped.items() if v))
+            clipped = ", ".join(k for k, v in report.clipped.items() if v)
+            self._clip_log.event(f"command clipped: {clipped}")
         self.commands += 1
         self._last_command = time.monotonic()
         if self.holding:
@@ -321,6 +323,7 @@ class Sim:
             except queue.Empty:
                 item = None
             self.serve_queries()
+            self._clip_log.flush()
             if item is None:
                 if time.monotonic() - self._last_publish > self.settings.republish:
                     self.publish(new=False)
@@ -346,6 +349,7 @@ class Sim:
                 latest = self._commands.get_nowait()
             if latest is not None:
                 self.apply(latest)
+            self._clip_log.flush()
             if (
                 not self.holding
                 and time.monotonic() - self._last_command > self.settings.command_timeout

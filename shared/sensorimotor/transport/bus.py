@@ -209,3 +209,40 @@ class RateLimitedLog:
                 + ("" if self.count <= self.first else f" (and {self.every - 1} more not logged)"),
                 *args,
             )
+
+
+class SummaryLog:
+    """A repeated event logged once, then summarised per window: the first time a text
+    comes in a window it is logged at once; its repeats are counted, and when the window
+    ends (at the next event, or :meth:`flush` from the service's loop) one line says how
+    many: ``command clipped: step ×153 in the last 10 s``.  A converged robot pushing at
+    a bound logged that line 8 times a second, two thirds of a 13-minute log."""
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        window: float = 10.0,
+        level: int = logging.INFO,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.logger, self.window, self.level, self.clock = logger, window, level, clock
+        self._start = clock()
+        self._counts: dict[str, int] = {}
+
+    def event(self, text: str) -> None:
+        self.flush()
+        if text in self._counts:
+            self._counts[text] += 1
+        else:
+            self._counts[text] = 1
+            self.logger.log(self.level, "%s", text)
+
+    def flush(self) -> None:
+        """Summarise the window if it has ended."""
+        now = self.clock()
+        if now - self._start < self.window:
+            return
+        for text, n in self._counts.items():
+            if n > 1:
+                self.logger.log(self.level, "%s ×%d in the last %g s", text, n, self.window)
+        self._counts, self._start = {}, now
