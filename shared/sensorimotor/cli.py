@@ -614,19 +614,29 @@ def cmd_explore(a) -> int:
         ask(k.estimator_control, {"op": "explore", "action": "start"}, "estimator")
         out = ask(k.controller_control, tour, "controller")
         print(f"touring {a.poses} key poses, {out['waypoints']} waypoints", flush=True)
-        deadline, last = time.monotonic() + a.timeout, None
+        deadline, last, shown = time.monotonic() + a.timeout, None, 0
+
+        def passed(upto: int) -> None:
+            # key poses the tour went through between two polls: said, not skipped
+            nonlocal shown
+            for p in range(shown + 1, upto):
+                print(f"  key pose {p}/{a.poses}: passed", flush=True)
+            shown = max(shown, upto - 1)
+
         while True:
             ok, st = _query(session, k.controller_state)
             where = st.get("tour") if ok else None
             if ok and where is None:
+                passed(a.poses + 1)
                 break
             if where and where != last:
+                passed(where["pose"])
                 print(
                     f"  key pose {where['pose']}/{where['poses']}: {where['doing']} "
                     f"(waypoint {where['waypoint']}/{where['waypoints']})",
                     flush=True,
                 )
-                last = where
+                shown, last = max(shown, where["pose"]), where
             if time.monotonic() > deadline:
                 _query(
                     session,
