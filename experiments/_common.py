@@ -129,6 +129,21 @@ def settled(errors: Sequence[float], bound: float, hold: int = HOLD) -> int | No
     return None
 
 
+#: An error counts as recovered within this factor of its level before a change.
+RECOVERED = 1.5
+
+
+def recovery(errors: Sequence[float], at: int, level: float) -> int | None:
+    """Steps after ``at`` until the error (a 5-step running median) is back within
+    :data:`RECOVERED` × ``level``, its own level before the change; None if it never is.
+    (Halfway back from each run's own jump would favour the run that jumped highest, or
+    whose first update already undid most of it.)"""
+    e = np.asarray(errors, dtype=float)
+    smooth = np.array([np.median(e[k : k + 5]) for k in range(at, len(e) - 4)])
+    back = np.flatnonzero(smooth <= RECOVERED * level)
+    return int(back[0]) if back.size else None
+
+
 def relative_error(A, T, scale=None) -> float:
     """‖Â − A‖ / ‖A‖ (Frobenius), rows first divided by ``scale`` (features in their
     error scale weigh alike)."""
@@ -210,6 +225,20 @@ def pyplot():
         }
     )
     return plt
+
+
+def bars(ax, spreads: dict, labels, fontsize=None) -> None:
+    """Medians as bars with their interquartile range, one per key of ``spreads`` (a
+    :func:`spread` each), colours in the figure's cycle order."""
+    names = list(spreads)
+    pos = np.arange(len(names))
+    med = [spreads[k]["median"] for k in names]
+    err = [
+        [spreads[k]["median"] - spreads[k]["q1"] for k in names],
+        [spreads[k]["q3"] - spreads[k]["median"] for k in names],
+    ]
+    ax.bar(pos, med, yerr=err, capsize=4, color=[f"C{i}" for i in range(len(names))])
+    ax.set_xticks(pos, labels, fontsize=fontsize)
 
 
 def case_panel(ax, runs: dict, conv: dict, bound: float, floor, ylabel: str) -> None:

@@ -72,6 +72,13 @@ class PlanarMap:
         return A
 
 
+def crude(A) -> np.ndarray:
+    """The experiments' crude A0: the true Jacobian ``A`` turned by 0.6 rad (34°) and
+    scaled by 0.6, as the benchmarks' (a guess wrong in both direction and size)."""
+    c, s = np.cos(0.6), np.sin(0.6)
+    return 0.6 * np.array([[c, -s], [s, c]]) @ A
+
+
 def random_walk(rng, x, lower, upper, step: float, steps: int):
     """Yields (u, x): motions of norm ``step`` in random directions, clipped to the box
     (u is the motion after clipping)."""

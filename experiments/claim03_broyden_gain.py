@@ -9,8 +9,8 @@ pixel.  Â starts from the true Jacobian rotated by 35° and scaled by 0.6.  At 
 - **Jacobian error**: ‖Â − A‖/‖A‖ against the true Jacobian at the current pose,
   averaged over the :data:`STEADY` steps before the change (learned, not yet changed);
 - **lag**: steps after the change until the error (a 5-step running median) is back
-  within :data:`RECOVERED` × its own steady level (halfway from each run's own jump
-  would favour the gain whose first update already undid most of it);
+  within :data:`~experiments._common.RECOVERED` × its own steady level
+  (:func:`~experiments._common.recovery`);
 - **secant residual**: ‖Â_{t+1}u − δ‖/‖δ‖ right after each update.
 """
 
@@ -20,8 +20,17 @@ from itertools import pairwise
 
 import numpy as np
 
-from experiments._common import Context, Number, Result, pyplot, relative_error, save_figure, spread
-from experiments._maps import PlanarMap, random_walk
+from experiments._common import (
+    Context,
+    Number,
+    Result,
+    pyplot,
+    recovery,
+    relative_error,
+    save_figure,
+    spread,
+)
+from experiments._maps import PlanarMap, crude, random_walk
 from sensorimotor.estimation import Broyden
 
 NUMBER, SLUG = 3, "03-broyden-gain"
@@ -34,13 +43,6 @@ SIGMAS = (0.0, 0.25, 1.0, 2.0)
 STEP = 0.02  # rad per exploration step
 CHANGE, STEADY, AFTER = 800, 300, 400
 ROLL = np.radians(30.0)
-#: The error counts as recovered within this factor of its steady level before the roll.
-RECOVERED = 1.5
-
-
-def crude(A):
-    c, s = np.cos(0.6), np.sin(0.6)
-    return 0.6 * np.array([[c, -s], [s, c]]) @ A
 
 
 def one(gain: float, sigma: float, seed: int) -> dict:
@@ -62,13 +64,11 @@ def one(gain: float, sigma: float, seed: int) -> dict:
         errors.append(relative_error(est.jacobian, pm.jacobian(x)))
     e = np.array(errors)
     steady = float(e[CHANGE - STEADY : CHANGE].mean())
-    smooth = np.array([np.median(e[k : k + 5]) for k in range(CHANGE, len(e) - 4)])
-    back = np.flatnonzero(smooth <= RECOVERED * steady)
     return {
         "gain": gain,
         "sigma": sigma,
         "error": steady,
-        "lag": int(back[0]) if back.size else None,
+        "lag": recovery(e, CHANGE, steady),
         "secant": float(np.median(secant)),
         "curve": e[CHANGE - 100 : CHANGE + 200].tolist(),
     }

@@ -23,12 +23,13 @@ from experiments._common import (
     Number,
     Result,
     band,
+    bars,
     pyplot,
     relative_error,
     save_figure,
     spread,
 )
-from experiments._maps import PlanarMap, random_walk
+from experiments._maps import PlanarMap, crude, random_walk
 from sensorimotor import estimation
 from sensorimotor.scenes import PlanarScene
 
@@ -85,8 +86,7 @@ def tour(method: str, param, seed: int, schedule=("A", "B", "A"), roll_at=None) 
     lo, hi = region(schedule[0])
     x = 0.5 * (lo + hi)
     A_true = pm.jacobian(x)
-    c, s = np.cos(0.6), np.sin(0.6)
-    est = make(method, param, 0.6 * np.array([[c, -s], [s, c]]) @ A_true)  # crude A0
+    est = make(method, param, crude(A_true))
     g = np.linspace(0, 1, 5)
     lo_a, hi_a = region("A")
     tests = [lo_a + (hi_a - lo_a) * np.array([a, b]) for a in g for b in g]
@@ -170,16 +170,8 @@ def run(ctx: Context) -> Result:
     )
     ax.legend(loc="upper right")
     ax = axes[1]
-    pos = np.arange(len(METHODS))
-    med = [held[m]["median"] for m in METHODS]
-    err = [
-        [held[m]["median"] - held[m]["q1"] for m in METHODS],
-        [held[m]["q3"] - held[m]["median"] for m in METHODS],
-    ]
-    ax.bar(pos, med, yerr=err, capsize=4, color=["C0", "C1", "C2", "C3"])
-    ax.set_xticks(
-        pos, [f"{m}\n({GRID[m][0]} {best[m]})" if best[m] else m for m in METHODS], fontsize=7
-    )
+    labels = [f"{m}\n({GRID[m][0]} {best[m]})" if best[m] else m for m in METHODS]
+    bars(ax, held, labels, fontsize=7)
     ax.set(ylabel="error of the Â held for A, on return", title="what is remembered of A")
     figure = save_figure(fig, ctx.figure_path(SLUG))
 

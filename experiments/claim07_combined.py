@@ -7,9 +7,8 @@ Two tours of claim 4's setting (the planar arm's tip, σ = 1 px, scaled features
 - **adaptation**: A for :data:`~experiments.claim04_memory.PHASE` steps, then the camera
   rolls 20° about its optical axis and the walk stays in A: the lag (steps until the
   error at the current pose, a 5-step running median, is back within
-  :data:`RECOVERED` × its level over the 50 steps before the roll; the whole phase if
-  it never is) and the mean error over the 100 steps after the roll.  (A lag measured
-  from each method's own jump would favour a method that jumps higher.)
+  :data:`~experiments._common.RECOVERED` × its level over the 50 steps before the roll;
+  the whole phase if it never is) and the mean error over the 100 steps after the roll.
 
 Grids and Broyden's Γ are claim 4's, tuned the same way on the tuning seeds.
 """
@@ -21,7 +20,17 @@ import inspect
 import numpy as np
 
 from experiments import claim04_memory as c4
-from experiments._common import Context, Number, Result, band, pyplot, save_figure, spread
+from experiments._common import (
+    Context,
+    Number,
+    Result,
+    band,
+    bars,
+    pyplot,
+    recovery,
+    save_figure,
+    spread,
+)
 from sensorimotor.estimation import Distributed
 
 NUMBER, SLUG = 7, "07-combined"
@@ -33,16 +42,11 @@ METHODS = ("broyden", "distributed", "combined", "combined, γ_V tuned")
 WEIGHTS = (1.0, 10.0, 100.0, 1000.0)
 
 
-#: The error counts as recovered within this factor of its level before the roll.
-RECOVERED = 1.5
-
-
 def lag(errors, at: int) -> int:
-    e = np.asarray(errors)
-    before = float(e[at - 50 : at].mean())
-    smooth = np.array([np.median(e[k : k + 5]) for k in range(at, len(e) - 4)])
-    back = np.flatnonzero(smooth <= RECOVERED * before)
-    return int(back[0]) if back.size else len(e) - at
+    """:func:`~experiments._common.recovery` from the level over the 50 steps before
+    the roll; the rest of the phase if it never recovers."""
+    back = recovery(errors, at, float(np.mean(errors[at - 50 : at])))
+    return len(errors) - at if back is None else back
 
 
 def run(ctx: Context) -> Result:
@@ -95,14 +99,7 @@ def run(ctx: Context) -> Result:
         title="adaptation: current feedback (median, IQR)",
     )
     axes[0].legend()
-    pos = np.arange(len(METHODS))
-    med = [held[m]["median"] for m in METHODS]
-    err = [
-        [held[m]["median"] - held[m]["q1"] for m in METHODS],
-        [held[m]["q3"] - held[m]["median"] for m in METHODS],
-    ]
-    axes[1].bar(pos, med, yerr=err, capsize=4, color=["C0", "C1", "C2", "C3"])
-    axes[1].set_xticks(pos, [m.replace(", ", "\n") for m in METHODS])
+    bars(axes[1], held, [m.replace(", ", "\n") for m in METHODS])
     axes[1].set(ylabel="error of the Â held for A, on return", title="memory: tour A → B → A")
     figure = save_figure(fig, ctx.figure_path(SLUG))
 

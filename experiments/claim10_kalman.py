@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from experiments._common import Context, Number, Result, pyplot, relative_error, save_figure, spread
-from experiments._maps import PlanarMap, random_walk
+from experiments._maps import PlanarMap, crude, random_walk
 from sensorimotor import estimation
 from sensorimotor.scenes import PlanarScene
 
@@ -43,8 +43,7 @@ def one(variant: str, sigma: float, seed: int, gain: float = 0.3) -> dict:
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
-    c, s = np.cos(0.6), np.sin(0.6)
-    A0 = 0.6 * np.array([[c, -s], [s, c]]) @ pm.jacobian(x0) / SCALE
+    A0 = crude(pm.jacobian(x0)) / SCALE
     sig = np.array([sigma, B_NOISE * sigma]) / SCALE  # per row, scaled
     declared = (sig / UNDER) ** 2 if "under" in variant else sig**2
     if variant == "broyden":
