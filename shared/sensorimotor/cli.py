@@ -472,7 +472,6 @@ def _samples(a, key: str, seconds: float | None, count: int | None):
     ``seconds`` (None: until Ctrl-C) or ``count`` samples.  The subscriber's callback
     only queues: the printing happens here."""
     import queue
-    import time
 
     q: queue.Queue = queue.Queue(maxsize=10_000)
 

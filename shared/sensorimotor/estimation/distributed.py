@@ -162,7 +162,8 @@ class Distributed(Estimator):
     can_place = True
     #: Most samples an exploration keeps (the oldest go first beyond it).
     EXPLORE_CAPACITY = 20_000
-    #: Most units a placement makes.
+    #: Most units a network may have (a placement makes no more; the registry's grids
+    #: are held to it).
     MAX_UNITS = 20_000
 
     def __init__(

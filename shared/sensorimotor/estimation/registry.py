@@ -50,9 +50,9 @@ class Method:
     extras: tuple[str, ...] = ()
 
 
-#: Most units a distributed method may have (a grid of 10 000 per axis was a
-#: MemoryError that stopped the estimator), and the most per axis.
-MAX_UNITS, MAX_GRID = 20_000, 20
+#: Most units a distributed method may have, the network's own bound (a grid of 10 000
+#: per axis was a MemoryError that stopped the estimator), and the most per axis.
+MAX_UNITS, MAX_GRID = Distributed.MAX_UNITS, 20
 
 
 def _kalman(A0, p, priors, ctx) -> Estimator:

@@ -146,6 +146,7 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
     service loop's variable, would keep the querier waiting for more replies until its
     timeout."""
     fmt = query_format(query.parameters)
+    encoding = zenoh.Encoding(reply_encoding(fmt))
     size = 0 if query.payload is None else len(query.payload.to_bytes())
     try:
         try:
@@ -157,10 +158,9 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
             if key not in _REFUSALS:
                 _REFUSALS[key] = RateLimitedLog(logger)
             _REFUSALS[key].warning("%s: request refused (%d bytes): %.200s", key, size, why)
-            encoding = zenoh.Encoding(reply_encoding(fmt))
             query.reply_err(reply_payload({"ok": False, "error": why}, fmt), encoding=encoding)
             return False
-        query.reply(key, reply_payload(body, fmt), encoding=zenoh.Encoding(reply_encoding(fmt)))
+        query.reply(key, reply_payload(body, fmt), encoding=encoding)
         return True
     finally:
         query.drop()
