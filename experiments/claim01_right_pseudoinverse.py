@@ -28,15 +28,6 @@ BOUND = 1e-3
 GAIN = defaults.CONTROLLER["gain"]
 
 
-def at_reach(sc) -> bool:
-    """Whether the beam's grip is at its reach sphere about the clamp (the beam is
-    inextensible: the position interface projects a step beyond it back onto it)."""
-    if not hasattr(sc, "clamp_position"):
-        return False
-    r = np.linalg.norm(sc.x_target[:3] - sc.clamp_position())
-    return bool(r >= sc.beam_length - sc.reach_margin - 1e-9)
-
-
 def one(scene: str, seed: int, steps: int) -> dict:
     rng = np.random.default_rng(seed)
     target, _ = reachable_target(scene, rng)
@@ -45,7 +36,8 @@ def one(scene: str, seed: int, steps: int) -> dict:
     smin, pinned = [], []
 
     def record(L, k):
-        if L.servo.at_bounds or at_reach(L.scene):  # u pushed at a bound, or the reach
+        # u pushed at a bound, or the interface clipped it to the box or the beam's reach
+        if L.servo.at_bounds or L.report.clipped["workspace"]:
             pinned.append(k)
         if k % 10 == 0:
             A = L.scene.ground_truth_jacobian() / scale[:, None]

@@ -79,6 +79,8 @@ class Loop:
         self.seq = 0
         self.errors: list[float | None] = []
         self.statuses: list[str] = []
+        #: What the position interface did with the last command (its clips).
+        self.report = None
 
     def step(self) -> tuple[np.ndarray, str]:
         sc = self.scene
@@ -105,7 +107,7 @@ class Loop:
         u, status = self.servo.action()
         self.errors.append(self.servo.error_norm())
         self.statuses.append(status)
-        sc.command(u)
+        self.report = sc.command(u)
         sc.step()
         return u, status
 
