@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from experiments import page
-from experiments._common import ROOT, Context, write_result
+from experiments._common import ROOT, VERDICTS, Context, write_result
 
 CLAIMS = (
     "claim01_right_pseudoinverse",
@@ -56,7 +56,7 @@ def check(out: Path, numbers: list[int]) -> list[str]:
             v, (lo, hi) = n["value"], n["bound"]
             if v is None or not (lo is None or v >= lo) or not (hi is None or v <= hi):
                 problems.append(f"claim {mod.NUMBER}: {key} = {v} outside [{lo}, {hi}]")
-        if d["verdict"] not in ("holds", "partly", "does not"):
+        if d["verdict"] not in VERDICTS:
             problems.append(f"claim {mod.NUMBER}: verdict {d['verdict']!r}")
     return problems
 

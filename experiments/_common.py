@@ -16,6 +16,7 @@ The method, one rule each (docs/results.md states them too):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -176,21 +177,19 @@ class Context:
     def map(self, fn: Callable, jobs: Sequence[tuple], what: str = "runs") -> list:
         """``[fn(*job) for job in jobs]`` over the worker processes, in order, with
         progress every tenth of the way."""
-        results: list = [None] * len(jobs)
         t0 = time.monotonic()
         step = max(1, len(jobs) // 10)
-        if self.workers <= 1 or len(jobs) == 1:
-            for i, job in enumerate(jobs):
-                results[i] = fn(*job)
-                if (i + 1) % step == 0 or i + 1 == len(jobs):
-                    self.progress(f"{what}: {i + 1}/{len(jobs)} ({time.monotonic() - t0:.0f} s)")
-            return results
-        with ProcessPoolExecutor(self.workers) as pool:
-            futures = [pool.submit(fn, *job) for job in jobs]
-            for i, f in enumerate(futures):
-                results[i] = f.result()
-                if (i + 1) % step == 0 or i + 1 == len(jobs):
-                    self.progress(f"{what}: {i + 1}/{len(jobs)} ({time.monotonic() - t0:.0f} s)")
+        with contextlib.ExitStack() as stack:
+            if self.workers <= 1 or len(jobs) == 1:
+                outcomes = (fn(*job) for job in jobs)
+            else:
+                pool = stack.enter_context(ProcessPoolExecutor(self.workers))
+                outcomes = (f.result() for f in [pool.submit(fn, *job) for job in jobs])
+            results = []
+            for i, out in enumerate(outcomes, 1):
+                results.append(out)
+                if i % step == 0 or i == len(jobs):
+                    self.progress(f"{what}: {i}/{len(jobs)} ({time.monotonic() - t0:.0f} s)")
         return results
 
     def figure_path(self, slug: str) -> Path:

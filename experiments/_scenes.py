@@ -50,6 +50,15 @@ def reachable_target(scene_name: str, rng, fraction: float = 0.6):
     return true_features(sc), sc.x_target.copy()
 
 
+def seeded(sensors: list, seed: int) -> list:
+    """Sensor kinds as full specifications, each noise seeded from the run's ``seed`` and
+    its place (a (kind, spec, options) given whole is kept)."""
+    return [
+        s if not isinstance(s, str) else (s, SensorSpec(seed=1000 * seed + i), {})
+        for i, s in enumerate(sensors)
+    ]
+
+
 def loop_errors(
     scene_name: str,
     sensors: list,
@@ -67,11 +76,9 @@ def loop_errors(
     cls = scene_class(scene_name)
     scale = np.asarray(cls.feature_set().scale, dtype=float)
     target = np.asarray(target, dtype=float)
-    specs = [
-        s if not isinstance(s, str) else (s, SensorSpec(seed=1000 * seed + i), {})
-        for i, s in enumerate(sensors)
-    ]
-    with Loop(scene_name, specs, method=method, params=params, A0=A0, servo=servo or {}) as L:
+    with Loop(
+        scene_name, seeded(sensors, seed), method=method, params=params, A0=A0, servo=servo or {}
+    ) as L:
         L.servo.set_target(target)
         errors = [true_error(L.scene, target, scale)]
         for k in range(steps):

@@ -21,10 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 from experiments._common import Context, Number, Result, band, pyplot, save_figure, spread
-from experiments._scenes import explore_step
+from experiments._scenes import explore_step, seeded
 from sensorimotor.logic.loop import Loop
 from sensorimotor.scenes import UltrasoundScene
-from sensorimotor.sensors import SensorSpec
 
 NUMBER, SLUG = 6, "06-structure"
 CLAIM = (
@@ -38,10 +37,7 @@ WITHIN = 0.2  # stiffness counted as recovered within 20% of the truth
 
 
 def one(seed: int, stiffen: int, relocate: int, end: int) -> dict:
-    sensors = [
-        (k, SensorSpec(seed=1000 * seed + i), {})
-        for i, k in enumerate(("camera", "force", "ultrasound"))
-    ]
+    sensors = seeded(["camera", "force", "ultrasound"], seed)
     rng = np.random.default_rng(seed)
     step = np.asarray(UltrasoundScene.max_step) / 3
     with Loop("ultrasound", sensors, method="parametric", A0="zeros") as L:
