@@ -29,6 +29,15 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so'; then
   fi
 fi
 export MUJOCO_GL=${MUJOCO_GL:-egl}
+# The secure profile's tests make certificates (deploy/secure/make-secrets.sh).
+if ! command -v openssl >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "test.sh: installing openssl for the secure profile's certificates" >&2
+    apt-get update -qq && apt-get install -y -qq openssl >/dev/null
+  else
+    echo "test.sh: warning: openssl is missing: the secure profile's tests will fail" >&2
+  fi
+fi
 
 echo "test.sh: installing the package and its test dependencies into .venv" >&2
 # The locked versions (deploy/requirements.lock), as the images have them.

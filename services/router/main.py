@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import sys
 
 from sensorimotor import config
 from sensorimotor.config import BusSettings
@@ -49,6 +50,7 @@ def parse(argv=None) -> RouterSettings:
     ap.add_argument("--listen", action="append", help="endpoint to listen on (repeatable)")
     ap.add_argument("--connect", action="append", help="another router to link to (repeatable)")
     ap.add_argument("--robot", help="robot id")
+    config._zenoh_config_argument(ap)
     a = ap.parse_args(argv)
     return config.load(
         RouterSettings,
@@ -57,6 +59,7 @@ def parse(argv=None) -> RouterSettings:
             "bus.listen": a.listen,
             "bus.connect": a.connect,
             "bus.robot": a.robot,
+            "bus.zenoh_config": a.zenoh_config,
             "bus.mode": "router",
         },
     )
@@ -66,9 +69,10 @@ def cli(argv=None) -> int | str:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         settings = parse(argv)
-    except ValueError as exc:
-        return f"router: {exc}"
-    return main(settings)
+        return main(settings)
+    except ValueError as exc:  # bad settings, or a Zenoh config file that is not one
+        print(f"router: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
     sensorimotor up [--scene beam|ultrasound|planar] [--method M] [--target y1,y2,...]
                     [--option KIND.NAME=VALUE] [--services a,b,...] [--lockstep|--realtime]
                     [--robot ID] [--router tcp/127.0.0.1:7447] [--no-router]
+                    [--secure DIR]   (TLS, passwords, ACL: deploy/secure/make-secrets.sh)
     sensorimotor status [--json] [--watch [S]]    what runs, the error, the estimate
     sensorimotor target 160,12,-0.05              set y* (JSON over Zenoh; errors shown)
     sensorimotor relocate camera --rotate 0,0,0.3 [--about 0.64,0,0.3] [--silent]
@@ -11,7 +12,9 @@
     sensorimotor hz robot/state [--seconds 5]     how often a key is published
     sensorimotor schemas [--out docs/schemas] [--check]   each message kind's JSON Schema
 
-With no router at ``--router`` a bus command says so in one line and exits 1.
+With no router at ``--router`` a bus command says so in one line and exits 1.  Every
+bus command takes ``--zenoh-config FILE`` (default ``$ZENOH_CONFIG``), a Zenoh JSON5
+file read first, for TLS and credentials (``--router tls/...``).
 
 ``up`` runs the stack as local processes: a Zenoh router on ``--router`` and then each
 service, as ``python -m services.<name>.main``, every line of their output prefixed with
@@ -67,11 +70,12 @@ def available_services() -> list[str]:
 
 
 def _endpoint_address(endpoint: str) -> tuple[str, int]:
-    """``tcp/host:port`` → (host, port); ValueError naming the endpoint otherwise."""
+    """``tcp/host:port`` or ``tls/host:port`` → (host, port); ValueError naming the
+    endpoint otherwise."""
     proto, _, addr = endpoint.partition("/")
     host, _, port = addr.rpartition(":")
-    if proto != "tcp" or not host or not port.isdigit():
-        raise ValueError(f"--router: expected tcp/<host>:<port>, got {endpoint!r}")
+    if proto not in ("tcp", "tls") or not host or not port.isdigit():
+        raise ValueError(f"--router: expected tcp/<host>:<port> or tls/..., got {endpoint!r}")
     return host.strip("[]"), int(port)
 
 
@@ -261,6 +265,21 @@ def _scene_of(a: argparse.Namespace) -> str:
     return scene
 
 
+def _secure_configs(folder: str | None, names: list[str]) -> dict[str, list[str]]:
+    """Each service's ``--zenoh-config`` from ``up --secure FOLDER`` (the files that
+    deploy/secure/make-secrets.sh writes: ``<service>.json5``, the router's too), or no
+    arguments without it; ValueError naming a missing file."""
+    if folder is None:
+        return {n: [] for n in names}
+    files = {n: Path(folder).resolve() / f"{n}.json5" for n in names}
+    missing = [str(f) for f in files.values() if not f.is_file()]
+    if missing:
+        raise ValueError(
+            f"--secure: no {', '.join(missing)} (deploy/secure/make-secrets.sh {folder})"
+        )
+    return {n: ["--zenoh-config", str(f)] for n, f in files.items()}
+
+
 def cmd_up(a: argparse.Namespace) -> int:
     try:
         a.scene = _scene_of(a)
@@ -309,6 +328,7 @@ def cmd_up(a: argparse.Namespace) -> int:
         return 2
     try:
         host, port = _endpoint_address(a.router)
+        secure = _secure_configs(a.secure, ["router", *wanted])
     except ValueError as exc:
         print(f"sensorimotor up: {exc}", file=sys.stderr)
         return 2
@@ -324,14 +344,20 @@ def cmd_up(a: argparse.Namespace) -> int:
     arguments: dict[str, list[str]] = {}
     try:
         if not a.no_router:
-            arguments["router"] = ["--listen", a.router, "--robot", a.robot]
+            arguments["router"] = ["--listen", a.router, "--robot", a.robot, *secure["router"]]
             stack.start("router", arguments["router"])
             if not wait_for_port(host, port, 15.0):
                 print(f"sensorimotor up: the router did not listen on {a.router}", file=sys.stderr)
                 return 1
         common = ["--robot", a.robot, "--connect", a.router]
         for name in wanted:
-            arguments[name] = [*common, "--scene", a.scene, *per_service.get(name, [])]
+            arguments[name] = [
+                *common,
+                "--scene",
+                a.scene,
+                *secure[name],
+                *per_service.get(name, []),
+            ]
             stack.start(name, arguments[name])
         print(
             f"[up] running {', '.join(['router'] * (not a.no_router) + wanted)} for robot "
@@ -367,7 +393,16 @@ def _client(a):
     from sensorimotor.config import BusSettings
     from sensorimotor.transport.bus import open_session
 
-    return open_session(BusSettings(robot=a.robot, connect=[a.router], connect_timeout=5.0))
+    try:
+        bus = BusSettings(
+            robot=a.robot,
+            connect=[a.router],
+            connect_timeout=5.0,
+            zenoh_config=a.zenoh_config or "",
+        )
+        return open_session(bus)
+    except ValueError as exc:  # a bad --router or --zenoh-config: one line, exit 1
+        raise SystemExit(f"sensorimotor {a.command}: {exc}") from None
 
 
 def _query(session, key: str, payload: bytes | None = None, timeout: float = 5.0):
@@ -680,6 +715,12 @@ def cmd_swap(a) -> int:
 def _bus_arguments(p) -> None:
     p.add_argument("--robot", default="robot", help="robot id")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint")
+    p.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh JSON5 config: TLS, credentials (default: $ZENOH_CONFIG), e.g. "
+        "deploy/secure/secrets/operator.json5",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -706,6 +747,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--robot", default="robot", help="robot id (keys sensorimotor/<robot>/...)")
     up.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint")
     up.add_argument("--no-router", action="store_true", help="use a router that already runs")
+    up.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="TLS, passwords and access control: each service's DIR/<name>.json5, as "
+        "deploy/secure/make-secrets.sh DIR writes them (with --router tls/...)",
+    )
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
     up.add_argument(
         "--no-restart",

@@ -57,6 +57,10 @@ class BusSettings:
     watchdog : float
         Seconds the service's loop may stall before the process exits with code 3, so
         that a supervisor (Docker's restart policy) restarts it; 0 disables it.
+    zenoh_config : str
+        A Zenoh JSON5 configuration file (TLS, credentials, access control), read first;
+        the settings above are applied on top of it.  Empty: the ``ZENOH_CONFIG``
+        environment variable, Zenoh's own, else none.
     """
 
     robot: str = "robot"
@@ -65,6 +69,7 @@ class BusSettings:
     listen: list[str] = dataclasses.field(default_factory=list)
     connect_timeout: float = 30.0
     watchdog: float = 30.0
+    zenoh_config: str = ""
 
     def __post_init__(self):
         for name in ("connect", "listen"):
@@ -251,8 +256,8 @@ def unknown_environment(classes, environ=None) -> list[str]:
 
 
 def service_arguments(description: str, scenes=None):
-    """An argparse parser with what every service takes: --config, --scene, --robot and
-    --connect (overrides: ``bus_overrides(args)``)."""
+    """An argparse parser with what every service takes: --config, --scene, --robot,
+    --connect and --zenoh-config (overrides: ``bus_overrides(args)``)."""
     import argparse
 
     ap = argparse.ArgumentParser(description=description)
@@ -261,7 +266,16 @@ def service_arguments(description: str, scenes=None):
         ap.add_argument("--scene", choices=sorted(scenes))
     ap.add_argument("--robot", help="robot id")
     ap.add_argument("--connect", action="append", help="router endpoint (repeatable)")
+    _zenoh_config_argument(ap)
     return ap
+
+
+def _zenoh_config_argument(ap) -> None:
+    ap.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh JSON5 config (TLS, credentials) read first (default: $ZENOH_CONFIG)",
+    )
 
 
 def name_value_argument(ap, flag: str, help: str) -> None:
@@ -304,7 +318,11 @@ def float_list(flag: str, text: str) -> list[float]:
 
 def bus_overrides(args) -> dict[str, Any]:
     """The overrides of :func:`service_arguments`' common arguments."""
-    out = {"bus.robot": args.robot, "bus.connect": args.connect}
+    out = {
+        "bus.robot": args.robot,
+        "bus.connect": args.connect,
+        "bus.zenoh_config": getattr(args, "zenoh_config", None),
+    }
     if hasattr(args, "scene"):
         out["scene"] = args.scene
     return out

@@ -24,13 +24,39 @@ from sensorimotor.config import BusSettings
 log = logging.getLogger("sensorimotor.transport.bus")
 
 
+#: Zenoh's own variable naming a configuration file (its CLI and examples read it too).
+ZENOH_CONFIG = "ZENOH_CONFIG"
+
+
+def config_file(bus: BusSettings) -> str | None:
+    """The Zenoh JSON5 file this session starts from: ``bus.zenoh_config``, else
+    ``$ZENOH_CONFIG``, else None."""
+    return bus.zenoh_config or os.environ.get(ZENOH_CONFIG) or None
+
+
 def zenoh_config(bus: BusSettings) -> zenoh.Config:
-    """A Zenoh config for ``bus``: its mode and endpoints, multicast scouting off.
+    """A Zenoh config for ``bus``: the file of :func:`config_file` if any (TLS,
+    credentials, access control), then the project's settings on top: its mode and
+    endpoints, multicast scouting off.
 
     Multicast does not cross Docker bridge networks, and tests must not find each other
     by accident, so peers are always named explicitly.
+
+    Raises
+    ------
+    ValueError
+        When the file cannot be read or is not a Zenoh configuration, naming it.
     """
-    conf = zenoh.Config()
+    path = config_file(bus)
+    if path is None:
+        conf = zenoh.Config()
+    else:
+        if not os.path.isfile(path):
+            raise ValueError(f"bus.zenoh_config: no such file {path!r}")
+        try:
+            conf = zenoh.Config.from_file(path)
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            raise ValueError(f"bus.zenoh_config: {path!r} is not a Zenoh config: {exc}") from exc
     conf.insert_json5("mode", json.dumps(bus.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if bus.connect:

@@ -9,7 +9,10 @@
     stack.close()
 
 Every session here is a client of one router on ``tcp/127.0.0.1:<free port>`` with
-multicast scouting off, so that parallel stacks never meet.
+multicast scouting off, so that parallel stacks never meet.  ``LocalStack(robot,
+secure=DIR)`` runs the secure profile instead (``deploy/secure/make-secrets.sh DIR``): the
+router on ``tls/``, each service with its own identity's ``DIR/<service>.json5``, and
+the client as the operator.
 """
 
 from __future__ import annotations
@@ -44,9 +47,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def client_config(endpoint: str) -> zenoh.Config:
-    """A Zenoh client configuration for ``endpoint``, multicast scouting off."""
-    conf = zenoh.Config()
+def client_config(endpoint: str, file: str | os.PathLike | None = None) -> zenoh.Config:
+    """A Zenoh client configuration for ``endpoint``, multicast scouting off, read from
+    ``file`` first if given (a secure identity's)."""
+    conf = zenoh.Config() if file is None else zenoh.Config.from_file(str(file))
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -61,11 +65,13 @@ class LocalStack:
     <endpoint>`` (the router: ``--listen``), its output piped (or discarded, ``quiet``).
     """
 
-    def __init__(self, robot: str, quiet: bool = False):
+    def __init__(self, robot: str, quiet: bool = False, secure: str | os.PathLike | None = None):
         #: quiet: discard the services' output (long runs must not fill a pipe)
         self.quiet = quiet
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        #: the folder of the secure profile's files, or None: plain TCP
+        self.secure = None if secure is None else Path(secure)
+        self.endpoint = f"{'tcp' if secure is None else 'tls'}/127.0.0.1:{self.port}"
         self.robot = robot
         self.procs: dict[str, subprocess.Popen] = {}
         self.client = None
@@ -75,6 +81,8 @@ class LocalStack:
         extra = [] if service == "router" else ["--connect", self.endpoint]
         if service == "router":
             extra = ["--listen", self.endpoint]
+        if self.secure is not None:
+            extra += ["--zenoh-config", str(self.identity(service))]
         e = dict(
             os.environ,
             PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}",
@@ -99,12 +107,22 @@ class LocalStack:
         )
         return self.procs[name]
 
+    def identity(self, name: str) -> Path | None:
+        """The secure profile's configuration file of identity ``name`` (None: plain)."""
+        return None if self.secure is None else self.secure / f"{name}.json5"
+
+    def session(self, identity: str = "operator") -> zenoh.Session:
+        """A new client session; in the secure profile, as ``identity`` (which must be
+        one: a refused login raises zenoh.ZError after the connect timeout)."""
+        return zenoh.open(client_config(self.endpoint, self.identity(identity)))
+
     def connect(self, timeout: float = 15.0):
-        """Open the client, retrying while the router starts."""
+        """Open the client (the operator, in the secure profile), retrying while the
+        router starts."""
         deadline = time.monotonic() + timeout
         while True:
             try:
-                self.client = zenoh.open(client_config(self.endpoint))
+                self.client = self.session()
                 return self.client
             except zenoh.ZError:
                 if time.monotonic() > deadline:

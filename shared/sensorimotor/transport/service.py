@@ -183,6 +183,9 @@ def serve(name: str, parse: Callable, make: Callable, argv=None) -> int:
     except ConnectionError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 1
+    except ValueError as exc:  # a Zenoh config file that cannot be read: a bad setting
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
     with session_cm as session, StopSignal() as stop:
         try:
             svc = make(settings, session)

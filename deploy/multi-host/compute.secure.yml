@@ -1,0 +1,40 @@
+# The compute host over TLS: its router dials the robot host's as the "router" identity
+# (certificate and password), and its own services log in to it as themselves.
+#
+#   ROBOT_ROUTER=tls/robot-host:7447 docker compose -f deploy/multi-host/compute.yml \
+#       -f deploy/multi-host/compute.secure.yml up -d
+#   sensorimotor status --router tls/localhost:7448 \
+#       --zenoh-config deploy/secure/secrets/operator.json5
+
+x-secure: &secure
+  SENSORIMOTOR_BUS_CONNECT: '["tls/router:7447"]'
+
+services:
+  router:
+    command: ["python", "-m", "services.router.main", "--listen", "tls/0.0.0.0:7447",
+              "--connect", "${ROBOT_ROUTER:?set ROBOT_ROUTER=tls/<robot host>:<port>}",
+              "--zenoh-config", "/run/secrets/router.json5"]
+    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt]
+    healthcheck:
+      test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tls/localhost:7447\"]",
+             "ZENOH_CONFIG=/run/secrets/router.json5",
+             "python", "-m", "sensorimotor.transport.health", "router"]
+  estimator:
+    environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/estimator.json5}
+    secrets: [ca.pem, estimator.pem, estimator.key, estimator.json5]
+  controller:
+    environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/controller.json5}
+    secrets: [ca.pem, controller.pem, controller.key, controller.json5]
+
+secrets:
+  ca.pem: {file: "${SECRETS:-../secure/secrets}/ca.pem"}
+  users.txt: {file: "${SECRETS:-../secure/secrets}/users.txt"}
+  router.json5: {file: "${SECRETS:-../secure/secrets}/docker/router.json5"}
+  router.pem: {file: "${SECRETS:-../secure/secrets}/router.pem"}
+  router.key: {file: "${SECRETS:-../secure/secrets}/router.key"}
+  estimator.json5: {file: "${SECRETS:-../secure/secrets}/docker/estimator.json5"}
+  estimator.pem: {file: "${SECRETS:-../secure/secrets}/estimator.pem"}
+  estimator.key: {file: "${SECRETS:-../secure/secrets}/estimator.key"}
+  controller.json5: {file: "${SECRETS:-../secure/secrets}/docker/controller.json5"}
+  controller.pem: {file: "${SECRETS:-../secure/secrets}/controller.pem"}
+  controller.key: {file: "${SECRETS:-../secure/secrets}/controller.key"}

@@ -1,0 +1,176 @@
+"""The secure profile on loopback: TLS with client certificates, a password per identity
+and the router's access control (deploy/secure/make-secrets.sh, sensorimotor.secure).
+
+The stack is the planar scene in lockstep, every service with its own identity; the
+test's sessions log in as the operator, the observer or a service, or not at all.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from sensorimotor.messages import encode
+from sensorimotor.transport.local import ROOT, LocalStack, client_config, wait_for
+from tests.integration.conftest import sim_status
+
+pytestmark = pytest.mark.integration
+
+SERVICES = ("sim", "tracker", "estimator", "controller")
+
+
+@pytest.fixture(scope="module")
+def secrets(tmp_path_factory):
+    out = tmp_path_factory.mktemp("secrets")
+    done = subprocess.run(
+        [str(ROOT / "deploy" / "secure" / "make-secrets.sh"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def stack(secrets):
+    s = LocalStack("secure", secure=secrets)
+    s.start("router")
+    s.start("sim", "--scene", "planar", "--mode", "lockstep")
+    s.start("tracker", "--scene", "planar")
+    s.start("estimator", "--scene", "planar")
+    s.start("controller", "--scene", "planar")
+    try:
+        s.connect()
+        s.wait_alive(*SERVICES, timeout=40)
+        yield s
+    finally:
+        s.close()
+
+
+def _refused(conf: zenoh.Config) -> bool:
+    """Whether opening a session with ``conf`` fails (within its connect timeout)."""
+    conf.insert_json5("connect/timeout_ms", "1500")
+    try:
+        zenoh.open(conf).close()
+    except zenoh.ZError:
+        return True
+    return False
+
+
+def test_only_authenticated_tls_clients_connect(stack, secrets):
+    assert not _refused(client_config(stack.endpoint, secrets / "observer.json5"))
+    # No certificate, no password: the TLS handshake (client certificates required) fails.
+    assert _refused(client_config(stack.endpoint))
+    # The observer's certificate with a wrong password: the login fails.
+    conf = client_config(stack.endpoint, secrets / "observer.json5")
+    conf.insert_json5("transport/auth/usrpwd/password", '"guess"')
+    assert _refused(conf)
+    # Another identity's password with the observer's certificate: still an observer's
+    # certificate, and the ACL's subjects want both to match, so no rights (see below);
+    # plain TCP to the TLS port: refused.
+    plain = f"tcp/127.0.0.1:{stack.port}"
+    assert _refused(client_config(plain, secrets / "operator.json5"))
+    assert _refused(client_config(plain))
+
+
+def _rejected(stack) -> int:
+    return sim_status(stack)["rejected"]
+
+
+def test_only_the_controller_may_command_the_robot(stack):
+    """Non-finite commands are refused and counted by the sim (issue 12), so its
+    ``rejected`` counter shows which of them reached it."""
+    bad = encode("command", t=0.0, seq=1, source="evil", u=np.zeros(2))
+    bad = msgpack.packb({**msgpack.unpackb(bad), "u": [float("nan"), 0.0]})
+    key = stack.key("robot/command")
+    before = _rejected(stack)
+    for identity in ("observer", "operator", "tracker", "estimator", "sim"):
+        with stack.session(identity) as s:
+            for _ in range(10):
+                s.put(key, bad)
+            time.sleep(0.3)
+    time.sleep(0.5)
+    assert _rejected(stack) == before
+    # The controller's identity gets through: the same message is counted.
+    with stack.session("controller") as s:
+        for _ in range(5):
+            s.put(key, bad)
+            time.sleep(0.05)
+        wait_for(lambda: _rejected(stack) > before, 5.0, "the controller's commands")
+
+
+def test_a_sensor_may_publish_only_its_own_features(stack):
+    seen = []
+    with stack.session("observer") as watch:
+        sub = watch.declare_subscriber(
+            stack.key("sensors/*/features"),
+            lambda s: seen.append(msgpack.unpackb(bytes(s.payload))),
+        )
+        try:
+            wait_for(lambda: any(m.get("source") == "tracker" for m in seen), 10.0, "features")
+            fake = msgpack.packb({**seen[-1], "source": "evil"})
+            for identity in ("camera", "observer", "controller"):
+                with stack.session(identity) as s:
+                    for _ in range(5):
+                        s.put(stack.key("sensors/tracker/features"), fake)
+            time.sleep(1.0)
+        finally:
+            sub.undeclare()
+    assert not [m for m in seen if m.get("source") == "evil"]
+
+
+def test_an_observer_reads_state_and_is_refused_control_at_once(stack):
+    with stack.session("observer") as s:
+        replies = list(s.get(stack.key("controller/state?format=json"), timeout=5.0))
+        assert replies and replies[0].ok is not None
+        assert "status" in json.loads(replies[0].ok.payload.to_bytes())
+        for key in ("estimator/control", "sim/control", "controller/control"):
+            t0 = time.monotonic()
+            replies = list(s.get(stack.key(key), payload=json.dumps({"op": "status"}), timeout=5.0))
+            assert replies == []
+            assert time.monotonic() - t0 < 1.0  # finalised by the router, not timed out
+    ok, st = stack.query("sim/control?format=json", json.dumps({"op": "status"}))
+    assert ok and "rejected" in st  # the operator may
+
+
+def test_nobody_can_forge_a_liveliness_token(stack):
+    def alive() -> set[str]:
+        replies = stack.client.liveliness().get(stack.key("alive/*"), timeout=2.0)
+        return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+
+    assert "camera" not in alive()  # the planar scene has none
+    with stack.session("observer") as s:
+        token = s.liveliness().declare_token(stack.key("alive/camera"))
+        time.sleep(0.5)
+        assert "camera" not in alive()
+        token.undeclare()
+    with stack.session("camera") as s:  # the camera's own identity may
+        token = s.liveliness().declare_token(stack.key("alive/camera"))
+        wait_for(lambda: "camera" in alive(), 5.0, "the camera's token")
+        token.undeclare()
+
+
+def test_the_cli_logs_in_with_its_zenoh_config_and_the_loop_converges(stack, secrets):
+    from tests.integration.conftest import converged
+
+    converged(stack, timeout=60)
+    cmd = [sys.executable, "-m", "sensorimotor.cli", "status", "--robot", stack.robot]
+    cmd += ["--router", stack.endpoint]
+    out = subprocess.run(
+        [*cmd, "--zenoh-config", str(secrets / "operator.json5")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "alive controller, estimator, router, sim, tracker" in out.stdout
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1 and "no stack at" in out.stderr
