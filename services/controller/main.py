@@ -33,11 +33,12 @@ import zenoh
 
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
-from sensorimotor.keys import Keys
+from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import (
     INPUT_ERRORS,
     Features,
+    MessageError,
     check_request,
     decode,
     encode,
@@ -66,6 +67,11 @@ class ControllerSettings:
         squares μ (:mod:`sensorimotor.defaults` says why 1e-3).
     stale_after : float
         Seconds after which features or the Jacobian are stale (hold).
+    stale_periods : int
+        Control periods (robot states) after which they are stale (hold): the robot
+        stops within this many periods of losing the estimator or a sensor.
+    announced_only : bool
+        Use a sensor's features only while it holds its liveliness token.
     converged_fraction : float
         ‖e‖/‖e₀‖ below which the status is converged.
     lockstep_wait, realtime_wait : float
@@ -91,6 +97,8 @@ class ControllerSettings:
     limit: float | None = _D["limit"]
     damping: float = _D["damping"]
     stale_after: float = _D["stale_after"]
+    stale_periods: int = _D["stale_periods"]
+    announced_only: bool = True
     converged_fraction: float = _D["converged_fraction"]
     lockstep_wait: float = _D["lockstep_wait"]
     realtime_wait: float = _D["realtime_wait"]
@@ -121,6 +129,8 @@ class ControllerService:
             limit=s.limit,
             damping=s.damping,
             stale_after=s.stale_after,
+            stale_periods=s.stale_periods,
+            announced_only=s.announced_only,
             converged_fraction=s.converged_fraction,
             recover_after=s.recover_after,
             probe_after=s.probe_after,
@@ -145,12 +155,23 @@ class ControllerService:
         ep.subscribe(k.estimator_jacobian, "jacobian")
         ep.subscribe(k.robot_state, "state")
         ep.subscribe(k.controller_target, "target")
-        ep.liveliness(k.all_alive, "alive", history=False)
+        ep.liveliness(k.all_alive, "alive", history=True)  # (the sensors alive now first)
         ep.queryable(k.controller_target, "target?")
         ep.queryable(k.controller_state, "state?")
         ep.queryable(k.controller_control, "control?")
         self._pub = ep.publisher(k.robot_command)
         ep.token(k.alive("controller"))
+
+    def on_alive(self, sample) -> None:
+        """Liveliness: a sensor's token makes its features usable (``announced_only``),
+        its loss loses them at once; the estimator's loss makes Â stale at once."""
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.DELETE:
+            if name == "estimator":
+                self.servo.on_estimator_gone()
+            self.servo.on_sensor_gone(name)
+        elif name not in NOT_SENSORS:
+            self.servo.on_sensor_alive(name)
 
     def _reject(self, what: str, exc: Exception) -> None:
         self.rejected[what] += 1
@@ -160,6 +181,9 @@ class ControllerService:
     def on_features(self, sample) -> None:
         try:
             msg = decode("features", sample.payload.to_bytes())
+            sensor = self.keys.sensor_of(sample.key_expr)
+            if msg["sensor"] != sensor:
+                raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
             self.servo.on_features(Features.of(msg))
         except INPUT_ERRORS as exc:
             return self._reject("features", exc)
@@ -168,7 +192,12 @@ class ControllerService:
         try:
             msg = decode("jacobian", sample.payload.to_bytes())
             self.servo.on_jacobian(
-                msg["features"], msg["names"], msg["jacobian"], msg["method"], msg["unknown"]
+                msg["features"],
+                msg["names"],
+                msg["jacobian"],
+                msg["method"],
+                msg["unknown"],
+                t=msg.t,
             )
         except INPUT_ERRORS as exc:
             self._reject("jacobian", exc)
@@ -187,7 +216,9 @@ class ControllerService:
         if msg.seq > self._acted_seq or again:
             self._pending = (msg.seq, msg.t, time.monotonic(), msg["mode"], msg["rejected"])
             try:
-                self.servo.on_state(msg["x_target"], msg["x_min"], msg["x_max"])
+                self.servo.on_state(
+                    msg["x_target"], msg["x_min"], msg["x_max"], seq=msg.seq, t=msg.t
+                )
             except INPUT_ERRORS as exc:
                 self._reject("state", exc)
 
@@ -280,8 +311,7 @@ class ControllerService:
                 elif tag == "target":
                     self.on_target_put(item)
                 elif tag == "alive":
-                    if item.kind == zenoh.SampleKind.DELETE:
-                        self.servo.on_sensor_gone(str(item.key_expr).rsplit("/", 1)[-1])
+                    self.on_alive(item)
                 elif tag == "target?":
                     answer(item, k.controller_target, lambda q=item: self.target_query(q), log)
                 elif tag == "state?":

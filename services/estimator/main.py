@@ -5,7 +5,8 @@
 
 - subscribes to ``sensors/*/features`` and ``robot/state``; pairs them by sim time
   (``state_seq``) in :class:`sensorimotor.logic.fusion.Fusion`;
-- publishes ``estimator/jacobian`` on every update (and a heartbeat while idle);
+- publishes ``estimator/jacobian`` on every update and every new robot state (and a
+  heartbeat while idle);
 - answers ``estimator/state`` (msgpack, ``?format=json``) and ``estimator/control``:
   ``{"op": "reset"}``, ``{"op": "switch", "method": "broyden", "params": {...}}``,
   ``{"op": "save", "path": name}``, ``{"op": "load", "path": name}`` (a name in the
@@ -30,7 +31,7 @@ import zenoh
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
-from sensorimotor.keys import Keys
+from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.messages import (
     INPUT_ERRORS,
@@ -51,7 +52,6 @@ SNAPSHOT_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,99}")
 _D = defaults.ESTIMATOR
 
 #: Services whose liveliness tokens are not sensors.
-NOT_SENSORS = {"router", "sim", "estimator", "controller"}
 
 
 @dataclasses.dataclass
@@ -72,8 +72,16 @@ class EstimatorSettings:
         Seconds without features after which a sensor is stale (and replaceable).
     pair_timeout : float
         Seconds a features message waits for its robot state.
+    seq_window : int
+        Robot states a sample's ``state_seq`` may lag the newest (it may lead by one).
+    announced_only : bool
+        Use a sensor's features only once it holds its liveliness token and has
+        answered its info query (a client that merely publishes on a sensor's key is
+        not a sensor).
     heartbeat : float
-        Seconds between Jacobian publications while no update happens.
+        Seconds between Jacobian publications while neither an update nor a new robot
+        state happens (each new state gets one, so that the controller can tell the
+        Jacobian's age in control periods).
     snapshot : str
         Snapshot file ("" for none); reloaded at start when it exists.
     snapshot_every : float
@@ -90,6 +98,8 @@ class EstimatorSettings:
     A0: list[list[float]] | None = None
     stale_after: float = _D["stale_after"]
     pair_timeout: float = _D["pair_timeout"]
+    seq_window: int = _D["seq_window"]
+    announced_only: bool = True
     heartbeat: float = _D["heartbeat"]
     snapshot: str = ""
     snapshot_every: float = _D["snapshot_every"]
@@ -118,13 +128,16 @@ class EstimatorService:
             settings.A0,
             stale_after=settings.stale_after,
             pair_timeout=settings.pair_timeout,
+            seq_window=settings.seq_window,
+            announced_only=settings.announced_only,
         )
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "state": 0}
         self._bad = RateLimitedLog(log)
-        self._asked: set[str] = set()
+        self._asked: dict[str, float] = {}  # sensor → when its info was last asked
         self._last_pub = 0.0
+        self._new_state, self._state_seq = False, None  # a robot state since the last publish
         self._last_snap = time.monotonic()
         self.snapshots = {"saved": 0, "loaded": 0, "path": settings.snapshot or None}
         if settings.snapshot and Path(settings.snapshot).exists():
@@ -191,6 +204,8 @@ class EstimatorService:
         try:
             msg = decode("robot_state", sample.payload.to_bytes())
             x = msg["x_target"] if self.settings.motion == "command" else msg["x"]
+            self._new_state |= msg.seq != self._state_seq
+            self._state_seq = msg.seq
             return bool(self.fusion.on_state(msg.t, msg.seq, x))
         except INPUT_ERRORS as exc:
             self.rejected["state"] += 1
@@ -203,8 +218,10 @@ class EstimatorService:
             sensor = self.keys.sensor_of(sample.key_expr)
             if msg["sensor"] != sensor:
                 raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
-            self._ask_info(sensor)
             out = self.fusion.on_features(Features.of(msg))
+            tr = self.fusion.sensors.get(sensor)
+            if tr is not None and tr.alive:  # (not every id that publishes: a flood of them)
+                self._ask_info(sensor)
         except INPUT_ERRORS as exc:
             self.rejected["features"] += 1
             self._bad.warning("rejected features #%d: %.200s", self.rejected["features"], exc)
@@ -212,8 +229,14 @@ class EstimatorService:
         return bool(out and out["status"] == "updated")
 
     def _ask_info(self, sensor: str) -> None:
-        if sensor not in self._asked:
-            self._asked.add(sensor)
+        """Ask a sensor for its info: once, and again every 2 s while it has not
+        answered (its features are not used until it has: ``announced_only``)."""
+        tr = self.fusion.sensors.get(sensor)
+        if tr is not None and tr.informed:
+            return
+        now = time.monotonic()
+        if now - self._asked.get(sensor, float("-inf")) > 2.0:
+            self._asked[sensor] = now
             self.ep.get(self.keys.sensor_info(sensor), "info", context=sensor)
 
     def on_alive(self, sample) -> None:
@@ -224,7 +247,9 @@ class EstimatorService:
         self.fusion.on_alive(name, alive)
         log.info("sensor %s %s", name, "appeared" if alive else "went away")
         if alive:
-            self._asked.discard(name)  # a new instance: ask again
+            self._asked.pop(name, None)  # a new instance: ask again
+            if name in self.fusion.sensors:
+                self.fusion.sensors[name].informed = False
             self._ask_info(name)
 
     def on_info(self, item) -> None:
@@ -259,6 +284,7 @@ class EstimatorService:
             )
         )
         self._last_pub = time.monotonic()
+        self._new_state = False
 
     def report(self) -> dict[str, Any]:
         return {
@@ -346,7 +372,7 @@ class EstimatorService:
                         log,
                     )
             now = time.monotonic()
-            if updated or now - self._last_pub > s.heartbeat:
+            if updated or self._new_state or now - self._last_pub > s.heartbeat:
                 self.publish()
             self.fusion.retry()
             if s.snapshot and now - self._last_snap > s.snapshot_every:

@@ -35,7 +35,8 @@ CONTROLLER = {
     "gain": 0.3,  # λ
     "limit": 1.0,  # saturation of the scaled error; 0: none
     "damping": 1e-3,  # μ of damped least squares (see above)
-    "stale_after": 1.0,  # s: features or Jacobian older than this hold the robot
+    "stale_after": 1.0,  # s: features or Jacobian older than this hold the robot (wall)
+    "stale_periods": 3,  # control periods (robot states) after which they hold it too
     "converged_fraction": 0.05,  # ‖e‖/‖e₀‖ below which the status is converged
     "recover_after": 10,  # robot states with a feature lost before going back
     "probe_after": 10,  # actions pinned at a bound without progress before a probe
@@ -53,7 +54,8 @@ ESTIMATOR = {
     "stale_after": 1.0,  # s without features after which a sensor is stale (replaceable)
     "pair_timeout": 2.0,  # s a features message waits for its robot state
     "history": 4096,  # robot states kept for pairing
-    "heartbeat": 0.2,  # s between Jacobian publications while nothing updates
+    "seq_window": 10,  # a sample's state_seq may lag the newest state by this many, lead by 1
+    "heartbeat": 0.2,  # s between Jacobian publications while nothing updates (and no state)
     "snapshot_every": 5.0,  # s between snapshots
 }
 

@@ -26,6 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ROOT = "sensorimotor"
+#: The services that hold an ``alive/<service>`` token but are not sensors.
+NOT_SENSORS = frozenset({"router", "sim", "estimator", "controller"})
 
 
 def _plain(kind: str, name: str) -> str:

@@ -97,10 +97,61 @@ def test_a_message_waits_for_its_state_and_expires():
     assert len(f.waiting) == 1
     out = f.on_state(0.05, 2, np.full(4, 1e-3))
     assert [o["status"] for o in out] == ["recorded"]
-    f.on_features(sample("cam", 9, ["kappa", "theta"], [0, 0], [0.1, 0.1]))
+    f.on_features(sample("cam", 3, ["kappa", "theta"], [0, 0], [0.1, 0.1]))
     clock.now = 2.0
     f.retry()
     assert not f.waiting and f.sensors["cam"].counts["unpaired"] == 1
+
+
+def test_a_sample_is_taken_only_within_the_window_of_the_newest_state():
+    clock = Clock()
+    f = Fusion("beam", "broyden", seq_window=5, clock=clock)
+    for k in range(1, 21):
+        f.on_state(0.05 * k, k, np.full(4, 1e-3 * k))
+    cam = f._track("cam")
+    # ahead of any state the sim has published (10⁹ would be fresh forever): refused,
+    # and it does not keep the sensor fresh
+    for seq in (22, 10**9):
+        assert f.on_features(sample("cam", seq, ["kappa", "theta"], [0, 0], [0.1, 0.1])) == {
+            "sensor": "cam",
+            "status": "ahead",
+        }
+    assert cam.last_wall is None and not f.waiting
+    # older than the window: refused; at its edge, and one ahead (its state in flight): taken
+    assert (
+        f.on_features(sample("cam", 14, ["kappa", "theta"], [0, 0], [0.1, 0.1]))["status"] == "old"
+    )
+    assert f.on_features(sample("cam", 15, ["kappa", "theta"], [0, 0], [0.1, 0.1])) is not None
+    assert f.on_features(sample("cam", 21, ["kappa", "theta"], [0, 0], [0.1, 0.1])) is None  # waits
+    assert cam.counts["ahead"] == 2 and cam.counts["old"] == 1 and len(f.waiting) == 1
+
+
+def test_announced_only_uses_a_sensor_once_it_is_alive_and_has_answered_its_info():
+    f = Fusion("beam", "broyden", announced_only=True, clock=Clock())
+    f.on_state(0.0, 1, np.zeros(4))
+    msg = sample("camera", 1, ["kappa", "theta"], [0, 0], [0.1, 0.1])
+    assert f.on_features(msg)["status"] == "unannounced"  # neither
+    f.on_alive("camera", True)
+    assert f.on_features(msg)["status"] == "unannounced"  # no info yet
+    f.on_info("camera", {"kind": "camera", "features": ["kappa", "theta"]})
+    assert f.on_features(msg)["status"] == "recorded"
+    f.on_alive("camera", False)
+    assert f.on_features(msg)["status"] == "unannounced"
+    assert f.sensors["camera"].counts["unannounced"] == 3
+
+
+def test_two_live_sources_of_one_feature_are_reported_and_only_the_owner_is_used():
+    clock = Clock()
+    f = Fusion("beam", "broyden", clock=clock)
+    for k in range(1, 4):
+        f.on_state(0.05 * k, k, np.full(4, 1e-3 * k))
+        f.on_features(sample("camera", k, ["kappa", "theta"], [0, 0], [0.1, 0.1]))
+        out = f.on_features(sample("evil", k, ["kappa", "theta"], [5, 5], [0.1, 0.1]))
+        assert out["status"] == "standby"
+    assert f.report()["conflicts"] == {"kappa": ["camera", "evil"], "theta": ["camera", "evil"]}
+    assert f.owner == ["camera", "camera"]
+    clock.now = 10.0  # both stale: nothing is claimed twice any more
+    assert f.conflicts() == {}
 
 
 def feed(f, sensor, X, start, offset=0.0, cal="c0", A=A_TRUE):
@@ -248,6 +299,85 @@ def test_holds_on_loss_staleness_and_missing_jacobian():
     assert s.action()[1] == "converging"
     s.on_sensor_gone("cam")
     assert s.action()[1] == "holding" and "gone" in s.reason
+
+
+NAMES, TASK = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+
+
+def _period(s, k, sensor="cam", jacobian=True):
+    """Robot state k (sim time 0.05 k), its features from ``sensor``, and a Jacobian of
+    that state from the estimator."""
+    s.on_state(np.zeros(4), seq=k, t=0.05 * k)
+    if sensor:
+        s.on_features(reading(sensor, 0.05 * k, k, NAMES, np.array([-4.0, -0.2])))
+    if jacobian:
+        s.on_jacobian(NAMES, TASK, A_TRUE, t=0.05 * k)
+
+
+def test_inputs_go_stale_after_stale_periods_robot_states_whatever_the_wall_clock():
+    s, _ = servo(stale_periods=3)  # (the wall clock never moves here)
+    for k in range(1, 5):
+        _period(s, k)
+    assert s.action()[1] == "converging"
+    # The sensor freezes: 3 more states are still fresh, the 4th holds.
+    for k in range(5, 8):
+        _period(s, k, sensor=None)
+        assert s.action()[1] == "converging", k
+    _period(s, 8, sensor=None)
+    assert s.action()[1] == "stale" and "features stale" in s.reason
+    assert s.report()["inputs"]["kappa"]["periods"] == 4
+    # The estimator freezes instead: its Jacobian, dated by sim time, goes stale alike.
+    s, _ = servo(stale_periods=3)
+    for k in range(1, 5):
+        _period(s, k)
+    for k in range(5, 8):
+        _period(s, k, jacobian=False)
+        assert s.action()[1] == "converging", k
+    _period(s, 8, jacobian=False)
+    assert s.action()[1] == "stale" and "Jacobian" in s.reason
+
+
+def test_the_estimator_gone_holds_at_once_and_its_next_jacobian_resumes():
+    s, _ = servo()
+    for k in range(1, 3):
+        _period(s, k)
+    assert s.action()[1] == "converging"
+    s.on_estimator_gone()
+    assert s.action()[1] == "stale" and s.report()["jacobian_age"] is None
+    _period(s, 3)
+    assert s.action()[1] == "converging"
+
+
+def test_a_sample_ahead_of_the_newest_state_is_refused():
+    s, _ = servo()
+    _period(s, 5)
+    with pytest.raises(ValueError, match="state_seq: 1000000000 is ahead"):
+        s.on_features(reading("cam", 0.0, 10**9, NAMES, np.array([9.0, 9.0])))
+    s.on_features(reading("cam", 0.3, 6, NAMES, np.array([-4.0, -0.2])))  # one ahead: in flight
+    assert s.counts["ahead"] == 1 and s.latest["kappa"].state_seq == 6
+
+
+def test_one_source_per_feature_others_are_reported_not_mixed():
+    s, clock = servo()
+    _period(s, 1)
+    s.on_features(reading("evil", 0.05, 1, NAMES, np.array([9.0, 9.0])))
+    assert s.y().tolist() == [-4.0, -0.2]
+    assert s.report()["conflicts"] == {"kappa": ["cam", "evil"], "theta": ["cam", "evil"]}
+    s.on_sensor_gone("cam")  # the source goes: the other takes over, no longer a conflict
+    s.on_features(reading("evil", 0.05, 1, NAMES, np.array([9.0, 9.0])))
+    assert s.y().tolist() == [9.0, 9.0] and s.conflicts() == {}
+
+
+def test_announced_only_takes_features_from_sensors_holding_a_token():
+    s, _ = servo(announced_only=True)
+    _period(s, 1)
+    assert "kappa" not in s.latest and s.counts["unannounced"] == 1
+    s.on_sensor_alive("cam")
+    _period(s, 2)
+    assert s.latest["kappa"].sensor == "cam"
+    s.on_sensor_gone("cam")
+    _period(s, 3)
+    assert s.latest["kappa"].value is None and s.counts["unannounced"] == 2
 
 
 def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():

@@ -15,6 +15,15 @@ so a sensor at 10 Hz with 80 ms of latency and one at 20 Hz with none both see t
 over their own intervals, and ``KalmanBroyden`` fuses their rows, each with its own noise.
 A message whose state has not arrived yet waits (up to ``pair_timeout`` s) for it.
 
+Freshness and provenance.  A sample is taken only if its ``state_seq`` lies within
+``seq_window`` states behind the newest robot state and at most one ahead of it (its
+world state is published just before the robot state): anything else is refused and
+counted (``ahead``, ``old``), and does not keep its sensor fresh, so a ``state_seq`` of
+10⁹ is never "fresh forever".  With ``announced_only`` (the service's default), a sensor's
+features are used only once it holds a liveliness token and has answered its ``info``
+(``unannounced`` otherwise).  Two live sensors sending the same feature are reported
+under ``conflicts``; only the owner's samples are used.
+
 Ownership.  One live sensor owns each feature row.  Another sensor with the same features
 (a tracker swapped in for the camera) takes over when the owner goes (liveliness) or
 falls silent (``stale_after``).  A takeover or an announced recalibration (a new
@@ -68,6 +77,7 @@ class SensorTrack:
     calibration: str | None = None
     kind: str | None = None
     announced: list[str] = field(default_factory=list)  # features in its info
+    informed: bool = False  # its info answered
     alive: bool = True
     last_t: float | None = None  # sim time of its last features
     last_seq: int = -1  # state_seq of its last features
@@ -87,6 +97,9 @@ class SensorTrack:
                 "unpaired",
                 "out_of_order",
                 "unknown_features",
+                "ahead",
+                "old",
+                "unannounced",
             ),
             0,
         )
@@ -131,6 +144,11 @@ class Fusion:
         Wall seconds a message waits for its robot state.
     history : int
         Robot states kept for pairing.
+    seq_window : int
+        How many states a sample's ``state_seq`` may lag the newest (module notes).
+    announced_only : bool
+        Use a sensor's features only once it is alive (liveliness) and its info has
+        been answered (the service); in process, the caller vouches for its sensors.
     """
 
     def __init__(
@@ -142,6 +160,8 @@ class Fusion:
         stale_after: float = defaults.ESTIMATOR["stale_after"],
         pair_timeout: float = defaults.ESTIMATOR["pair_timeout"],
         history: int = defaults.ESTIMATOR["history"],
+        seq_window: int = defaults.ESTIMATOR["seq_window"],
+        announced_only: bool = False,
         clock=time.monotonic,
     ):
         self.scene = scene_class(scene)
@@ -156,6 +176,10 @@ class Fusion:
         self.params = dict(params or {})
         self.states: OrderedDict[int, tuple[float, np.ndarray]] = OrderedDict()
         self.history = int(history)
+        self.seq_window = int(seq_window)
+        if self.seq_window < 0:
+            raise ValueError(f"seq_window: expected a count >= 0, got {seq_window!r}")
+        self.announced_only = bool(announced_only)
         self.sensors: dict[str, SensorTrack] = {}
         self.events: deque[dict[str, Any]] = deque(maxlen=200)
         self.waiting: deque[tuple[float, Features]] = deque()
@@ -237,9 +261,25 @@ class Fusion:
     # ---------------------------------------------------------------- sensors
     def _track(self, sensor: str) -> SensorTrack:
         if sensor not in self.sensors:
-            self.sensors[sensor] = SensorTrack(sensor)
+            if len(self.sensors) >= self.MAX_SENSORS:
+                self._evict()
+            # (announced_only: alive once its liveliness token is seen, not before)
+            self.sensors[sensor] = SensorTrack(sensor, alive=not self.announced_only)
             self._event("sensor-appeared", sensor, "first seen")
         return self.sensors[sensor]
+
+    #: Sensors tracked at most: a client inventing ids cannot grow the estimator's memory.
+    MAX_SENSORS = 64
+
+    def _evict(self) -> None:
+        """Make room for one more sensor: forget the first that is gone (or never
+        announced itself) and owns no row; ValueError when every one is live."""
+        owners = set(self.owner)
+        for sid, tr in self.sensors.items():
+            if sid not in owners and (not tr.alive or (self.announced_only and not tr.informed)):
+                del self.sensors[sid]
+                return
+        raise ValueError(f"sensor: already tracking {self.MAX_SENSORS} live sensors")
 
     def on_alive(self, sensor: str, alive: bool) -> None:
         """Liveliness of ``alive/<sensor>``: a sensor that goes releases its rows."""
@@ -255,6 +295,7 @@ class Fusion:
         when none does, those of this sensor): the camera's ``output="samples"`` on the
         beam (m > n), the planar tracker's two points."""
         tr = self._track(sensor)
+        tr.informed = True
         tr.kind = info.get("kind") or info.get("modality")
         cal = info.get("calibration")
         cal = cal.get("id") if isinstance(cal, dict) else cal
@@ -316,7 +357,19 @@ class Fusion:
         """One features message; returns what it did (None if it only waits)."""
         tr = self._track(fs.sensor)
         tr.counts["messages"] += 1
-        tr.alive = True
+        if self.announced_only and not (tr.alive and tr.informed):
+            tr.counts["unannounced"] += 1
+            return {"sensor": fs.sensor, "status": "unannounced"}
+        if self.states:
+            newest = next(reversed(self.states))
+            if fs.state_seq > newest + 1:
+                tr.counts["ahead"] += 1  # of any state the sim has published
+                return {"sensor": fs.sensor, "status": "ahead"}
+            if fs.state_seq < newest - self.seq_window:
+                tr.counts["old"] += 1
+                return {"sensor": fs.sensor, "status": "old"}
+        if not self.announced_only:
+            tr.alive = True  # in process: a sensor that sends is alive
         tr.last_wall = self.clock()
         if fs.state_seq not in self.states:
             if self.states and fs.state_seq < next(iter(self.states)):
@@ -567,9 +620,26 @@ class Fusion:
         self.params = dict(snap.get("params") or {})
         self.updates = int(snap.get("updates", 0))
         for k, cal in calibrations.items():
+            new = k not in self.sensors
             self._track(k).calibration = cal
-            self.sensors[k].alive = False  # until it is heard from
+            if new:
+                self.sensors[k].alive = False  # until it is heard from
         self._event("restored", None, f"snapshot with {self.updates} updates")
+
+    def conflicts(self, now: float | None = None) -> dict[str, list[str]]:
+        """Features that more than one live, fresh sensor sends: feature → [its owner,
+        the others].  Only the owner's samples are used (the others stand by)."""
+        now = self.clock() if now is None else now
+        out = {}
+        for r, name in enumerate(self.features):
+            others = sorted(
+                s.id
+                for s in self.sensors.values()
+                if s.id != self.owner[r] and name in s.names and not s.stale(now, self.stale_after)
+            )
+            if others and self.owner[r] is not None:
+                out[name] = [self.owner[r], *others]
+        return out
 
     def report(self) -> dict[str, Any]:
         """The ``estimator/state`` answer."""
@@ -591,6 +661,7 @@ class Fusion:
             "t": self.t,
             "x": None if self.x is None else self.x.tolist(),
             "owners": dict(zip(self.features, self.owner, strict=True)),
+            "conflicts": self.conflicts(now),
             "sensors": {k: s.report(now, self.stale_after) for k, s in self.sensors.items()},
             "events": list(self.events),
             "inflations": self.inflations,

@@ -23,7 +23,18 @@ Status, as ``controller/state`` reports it:
   moved the features out of the sensor's view (the ultrasound target out of the image
   slice) and nothing brings them back.  Back at x_good with the feature still lost, it
   holds.
-- ``stale``: features or Jacobian older than ``stale_after``: u = 0.
+- ``stale``: features or Jacobian older than ``stale_periods`` control periods (robot
+  states: a feature's ``state_seq``, the Jacobian's sim time), or ``stale_after`` wall
+  seconds, or the estimator gone (its liveliness): u = 0.  So the robot stops within
+  ``stale_periods`` periods of losing the estimator or a sensor, whatever the wall clock
+  does (in lockstep a period may take long).
+
+Provenance.  Each feature has one source, the first sensor to send it; another that
+sends the same feature while that one is fresh and alive is not mixed in but reported
+under ``conflicts`` (and takes over once the source goes or goes stale).  A feature
+sample stamped more than one robot state ahead of the newest is refused (``ahead``: a
+``state_seq`` of 10⁹ would be fresh forever).  With ``announced_only`` (the service's
+default) a sensor's features are used only while it holds its liveliness token.
 - ``exploring``: some columns of Â are unknown, and the law would never move their
   coordinates to learn them: the estimator says so (``unknown`` in its Jacobian: zero
   in A0 and never excited since, as from scratch, A0 = 0, or a column no motion of the
@@ -64,6 +75,7 @@ alone, an active set, was tried too: it got a robot out of that corner no more o
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -119,6 +131,11 @@ class Servo:
         singular; see :mod:`sensorimotor.defaults` for the default's reasons).
     stale_after : float
         Wall seconds after which features or the Jacobian are stale.
+    stale_periods : int
+        Control periods (robot states) after which they are stale (module notes).
+    announced_only : bool
+        Use only the features of sensors that hold a liveliness token
+        (:meth:`on_sensor_alive`); in process, the caller vouches for its sensors.
     converged_fraction : float
         ‖e‖ / ‖e₀‖ below which the status is ``converged``.
     recover_after : int
@@ -147,6 +164,8 @@ class Servo:
         limit: float | None = _D["limit"],
         damping: float = _D["damping"],
         stale_after: float = _D["stale_after"],
+        stale_periods: int = _D["stale_periods"],
+        announced_only: bool = False,
         converged_fraction: float = _D["converged_fraction"],
         recover_after: int = _D["recover_after"],
         probe_after: int = _D["probe_after"],
@@ -181,9 +200,21 @@ class Servo:
                 "rejected_targets",
                 "rejected_jacobians",
                 "errors",
+                "ahead",
+                "unannounced",
+                "conflicts",
             ),
             0,
         )
+        self.stale_periods = check.count("stale_periods", stale_periods)
+        self.announced_only = bool(announced_only)
+        self.alive: set[str] = set()  # sensors holding a liveliness token
+        # feature → {another sensor that sends it: when it last did}
+        self._rivals: dict[str, dict[str, float]] = {}
+        self.state_seq: int | None = None  # the newest robot state's seq, and its t
+        self.state_t: float | None = None
+        self.period: float | None = None  # the control period, from successive states
+        self.A_t: float | None = None  # the Jacobian's sim time
         self.recover_after = check.count("recover_after", recover_after)
         self.probe_after = check.count("probe_after", probe_after)
         self.probe_fraction = _positive("probe_fraction", probe_fraction)
@@ -410,22 +441,78 @@ class Servo:
     # --------------------------------------------------------------- inputs
     def on_features(self, fs: Features) -> None:
         """The latest value of each feature a sensor measured (every name is kept: the
-        Jacobian may later be of another of the scene's feature sets)."""
+        Jacobian may later be of another of the scene's feature sets), from its one
+        source (module notes).  ValueError for a sample ahead of every robot state."""
         now = self.clock()
+        if self.announced_only and fs.sensor not in self.alive:
+            self.counts["unannounced"] += 1
+            return
+        if self.state_seq is not None and fs.state_seq > self.state_seq + 1:
+            self.counts["ahead"] += 1
+            raise ValueError(
+                f"state_seq: {fs.state_seq} is ahead of the newest robot state {self.state_seq}"
+            )
         for k, name in enumerate(fs.names):
+            held = self.latest.get(name)
+            if held is not None and held.sensor != fs.sensor and not self._gone(held, now):
+                self._rivals.setdefault(name, {})[fs.sensor] = now
+                self.counts["conflicts"] += 1
+                continue
+            if held is not None and held.sensor != fs.sensor:
+                self._rivals.pop(name, None)  # the source went: this one takes over
             v = None if fs.y is None else float(fs.y[k])
             sigma = float(fs.sigma[k]) if k < len(fs.sigma) else 0.0
             self.latest[name] = Latest(
                 v, now, float(fs.t), int(fs.state_seq), fs.sensor, fs.reason, sigma
             )
 
+    def conflicts(self, now: float | None = None) -> dict[str, list[str]]:
+        """Features another sensor also sends, within ``stale_after``: feature → [its
+        source, the others].  Only the source's samples are used."""
+        now = self.clock() if now is None else now
+        out = {}
+        for name, rivals in self._rivals.items():
+            others = sorted(s for s, wall in rivals.items() if now - wall <= self.stale_after)
+            if others and name in self.latest:
+                out[name] = [self.latest[name].sensor, *others]
+        return out
+
+    def _gone(self, lt: Latest, now: float) -> bool:
+        """Whether a feature's source can be replaced: gone (liveliness), or stale."""
+        return (
+            lt.reason == "sensor gone"
+            or (self.announced_only and lt.sensor not in self.alive)
+            or self._stale(lt, now)
+        )
+
+    def _stale(self, lt: Latest, now: float) -> bool:
+        if now - lt.wall > self.stale_after:
+            return True
+        return self.state_seq is not None and self.state_seq - lt.state_seq > self.stale_periods
+
+    def _jacobian_stale(self, now: float) -> bool:
+        if now - self.A_wall > self.stale_after:
+            return True
+        if self.state_t is None or self.A_t is None or self.period is None:
+            return False
+        return self.state_t - self.A_t > (self.stale_periods + 0.5) * self.period
+
+    def on_sensor_alive(self, sensor: str) -> None:
+        """Liveliness: ``sensor`` holds its token (``announced_only`` uses its features)."""
+        self.alive.add(sensor)
+
+    def on_estimator_gone(self) -> None:
+        """Liveliness: the estimator went; its Jacobian is stale at once."""
+        self.A_wall = float("-inf")
+
     def on_sensor_gone(self, sensor: str) -> None:
         """Liveliness: a sensor's features are lost at once (not after a timeout)."""
+        self.alive.discard(sensor)
         for name, lt in list(self.latest.items()):
             if lt.sensor == sensor:
                 self.latest[name] = Latest(None, lt.wall, lt.t, lt.state_seq, sensor, "sensor gone")
 
-    def on_jacobian(self, features, names, A, method=None, unknown=None) -> None:
+    def on_jacobian(self, features, names, A, method=None, unknown=None, t=None) -> None:
         """The estimator's Â (rows ``features`` × columns ``names``), and the columns it
         knows nothing of (``unknown``, names; None: it does not say).  Rows that are
         another of the scene's feature sets switch the servo to it (the estimator follows
@@ -452,12 +539,24 @@ class Servo:
             self.counts["rejected_jacobians"] += 1
             raise ValueError(f"unknown: {stray} are not task coordinates {self.task}")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
+        self.A_t = None if t is None else float(t)
         self._reported = None if unknown is None else [self.task.index(nm) for nm in unknown]
 
-    def on_state(self, x, x_min=None, x_max=None) -> None:
+    def on_state(self, x, x_min=None, x_max=None, seq=None, t=None) -> None:
         """The robot's pose (its ``x_target``) at the state the next action answers, and
-        the box its position interface keeps it in, when it states one."""
+        the box its position interface keeps it in, when it states one; the state's
+        ``seq`` and sim time ``t`` date the inputs (module notes)."""
         x = check.vector("x", x, self.n).copy()
+        if seq is not None:
+            seq, t = int(seq), None if t is None else float(t)
+            if self.state_seq is not None and seq < self.state_seq:
+                self.latest.clear()  # the sim restarted: what was measured is of before
+                self._rivals.clear()
+                self.period = None
+            elif self.state_seq is not None and seq > self.state_seq and t is not None:
+                if self.state_t is not None and t > self.state_t:
+                    self.period = (t - self.state_t) / (seq - self.state_seq)
+            self.state_seq, self.state_t = seq, t
         bounds = None
         if (x_min is None) != (x_max is None):
             raise ValueError("x_min, x_max: expected both or neither")
@@ -492,11 +591,7 @@ class Servo:
         self.at_bounds = {}
         missing = [n for n in self.features if n not in self.latest]
         lost = [n for n in self.features if n in self.latest and self.latest[n].value is None]
-        old = [
-            n
-            for n in self.features
-            if n in self.latest and now - self.latest[n].wall > self.stale_after
-        ]
+        old = [n for n in self.features if n in self.latest and self._stale(self.latest[n], now)]
         if missing:
             return self._hold(u, "holding", f"no measurement yet of {', '.join(missing)}")
         if old:
@@ -509,8 +604,8 @@ class Servo:
         self._lost_for = 0
         if self.A is None:
             return self._hold(u, "holding", "no Jacobian yet")
-        if now - self.A_wall > self.stale_after:
-            return self._hold(u, "stale", "Jacobian stale")
+        if self._jacobian_stale(now):
+            return self._hold(u, "stale", "Jacobian stale (or the estimator gone)")
         y = self.y()
         e = y - self.target
         if self.e0_norm is None:
@@ -717,6 +812,8 @@ class Servo:
             "gains": self.gains(),
             "error_scale": self.scale.tolist(),
             "stale_after": self.stale_after,
+            "stale_periods": self.stale_periods,
+            "conflicts": self.conflicts(now),
             "converged_fraction": self.converged_fraction,
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
@@ -730,9 +827,17 @@ class Servo:
             "at_bounds": dict(self.at_bounds),
             "conditioning": self.conditioning,
             "jacobian_method": self.A_method,
-            "jacobian_age": None if self.A_wall is None else now - self.A_wall,
+            "jacobian_age": None
+            if self.A_wall is None or not math.isfinite(self.A_wall)
+            else now - self.A_wall,
             "inputs": {
-                n: {"sensor": lt.sensor, "t": lt.t, "age": now - lt.wall, "lost": lt.value is None}
+                n: {
+                    "sensor": lt.sensor,
+                    "t": lt.t,
+                    "age": now - lt.wall,
+                    "periods": None if self.state_seq is None else self.state_seq - lt.state_seq,
+                    "lost": lt.value is None,
+                }
                 for n, lt in self.latest.items()
             },
             "counts": dict(self.counts),
