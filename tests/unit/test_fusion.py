@@ -319,21 +319,22 @@ def test_inputs_go_stale_after_stale_periods_robot_states_whatever_the_wall_cloc
     for k in range(1, 5):
         _period(s, k)
     assert s.action()[1] == "converging"
-    # The sensor freezes: 3 more states are still fresh, the 4th holds.
-    for k in range(5, 8):
+    # The sensor freezes after state 4: states 5 and 6 still act, state 7 holds, so the
+    # robot's last motion is the command of state 6, applied by state 7: 3 periods on.
+    for k in range(5, 7):
         _period(s, k, sensor=None)
         assert s.action()[1] == "converging", k
-    _period(s, 8, sensor=None)
+    _period(s, 7, sensor=None)
     assert s.action()[1] == "stale" and "features stale" in s.reason
-    assert s.report()["inputs"]["kappa"]["periods"] == 4
+    assert s.report()["inputs"]["kappa"]["periods"] == 3
     # The estimator freezes instead: its Jacobian, dated by sim time, goes stale alike.
     s, _ = servo(stale_periods=3)
     for k in range(1, 5):
         _period(s, k)
-    for k in range(5, 8):
+    for k in range(5, 7):
         _period(s, k, jacobian=False)
         assert s.action()[1] == "converging", k
-    _period(s, 8, jacobian=False)
+    _period(s, 7, jacobian=False)
     assert s.action()[1] == "stale" and "Jacobian" in s.reason
 
 
@@ -358,7 +359,7 @@ def test_a_sample_ahead_of_the_newest_state_is_refused():
 
 
 def test_one_source_per_feature_others_are_reported_not_mixed():
-    s, clock = servo()
+    s, _ = servo()
     _period(s, 1)
     s.on_features(reading("evil", 0.05, 1, NAMES, np.array([9.0, 9.0])))
     assert s.y().tolist() == [-4.0, -0.2]

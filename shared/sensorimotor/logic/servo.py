@@ -23,8 +23,8 @@ Status, as ``controller/state`` reports it:
   moved the features out of the sensor's view (the ultrasound target out of the image
   slice) and nothing brings them back.  Back at x_good with the feature still lost, it
   holds.
-- ``stale``: features or Jacobian older than ``stale_periods`` control periods (robot
-  states: a feature's ``state_seq``, the Jacobian's sim time), or ``stale_after`` wall
+- ``stale``: features or Jacobian ``stale_periods`` control periods old (robot states:
+  a feature's ``state_seq``, the Jacobian's sim time), or ``stale_after`` wall
   seconds, or the estimator gone (its liveliness): u = 0.  So the robot stops within
   ``stale_periods`` periods of losing the estimator or a sensor, whatever the wall clock
   does (in lockstep a period may take long).
@@ -132,7 +132,8 @@ class Servo:
     stale_after : float
         Wall seconds after which features or the Jacobian are stale.
     stale_periods : int
-        Control periods (robot states) after which they are stale (module notes).
+        Control periods (robot states) of age at which they are stale (module notes);
+        0: by the wall clock alone.
     announced_only : bool
         Use only the features of sensors that hold a liveliness token
         (:meth:`on_sensor_alive`); in process, the caller vouches for its sensors.
@@ -488,14 +489,18 @@ class Servo:
     def _stale(self, lt: Latest, now: float) -> bool:
         if now - lt.wall > self.stale_after:
             return True
-        return self.state_seq is not None and self.state_seq - lt.state_seq > self.stale_periods
+        return (
+            self.stale_periods > 0
+            and self.state_seq is not None
+            and self.state_seq - lt.state_seq >= self.stale_periods
+        )
 
     def _jacobian_stale(self, now: float) -> bool:
         if now - self.A_wall > self.stale_after:
             return True
-        if self.state_t is None or self.A_t is None or self.period is None:
+        if not self.stale_periods or self.state_t is None or self.A_t is None or not self.period:
             return False
-        return self.state_t - self.A_t > (self.stale_periods + 0.5) * self.period
+        return self.state_t - self.A_t > (self.stale_periods - 0.5) * self.period
 
     def on_sensor_alive(self, sensor: str) -> None:
         """Liveliness: ``sensor`` holds its token (``announced_only`` uses its features)."""
