@@ -19,11 +19,12 @@ services:
   router:
     command: ["python", "-m", "services.router.main", "--listen", "tls/0.0.0.0:7447",
               "--zenoh-config", "/run/secrets/router.json5"]
-    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt]
+    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt,
+              observer.pem, observer.key, observer.json5]
     healthcheck:
-      # (as the router's own identity, the one its link to another router uses)
+      # (as the observer: a client with the router's file would apply its ACL to itself)
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tls/localhost:7447\"]",
-             "ZENOH_CONFIG=/run/secrets/router.json5",
+             "ZENOH_CONFIG=/run/secrets/observer.json5",
              "python", "-m", "sensorimotor.transport.health", "router"]
   sim:
     environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/sim.json5}
@@ -74,3 +75,6 @@ secrets:
   controller.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/controller.json5"}
   controller.pem: {file: "${SECRETS:-./deploy/secure/secrets}/controller.pem"}
   controller.key: {file: "${SECRETS:-./deploy/secure/secrets}/controller.key"}
+  observer.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/observer.json5"}
+  observer.pem: {file: "${SECRETS:-./deploy/secure/secrets}/observer.pem"}
+  observer.key: {file: "${SECRETS:-./deploy/secure/secrets}/observer.key"}

@@ -14,10 +14,11 @@ services:
     command: ["python", "-m", "services.router.main", "--listen", "tls/0.0.0.0:7447",
               "--connect", "${ROBOT_ROUTER:?set ROBOT_ROUTER=tls/<robot host>:<port>}",
               "--zenoh-config", "/run/secrets/router.json5"]
-    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt]
+    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt,
+              observer.pem, observer.key, observer.json5]
     healthcheck:
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tls/localhost:7447\"]",
-             "ZENOH_CONFIG=/run/secrets/router.json5",
+             "ZENOH_CONFIG=/run/secrets/observer.json5",
              "python", "-m", "sensorimotor.transport.health", "router"]
   estimator:
     environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/estimator.json5}
@@ -38,3 +39,6 @@ secrets:
   controller.json5: {file: "${SECRETS:-../secure/secrets}/docker/controller.json5"}
   controller.pem: {file: "${SECRETS:-../secure/secrets}/controller.pem"}
   controller.key: {file: "${SECRETS:-../secure/secrets}/controller.key"}
+  observer.json5: {file: "${SECRETS:-../secure/secrets}/docker/observer.json5"}
+  observer.pem: {file: "${SECRETS:-../secure/secrets}/observer.pem"}
+  observer.key: {file: "${SECRETS:-../secure/secrets}/observer.key"}

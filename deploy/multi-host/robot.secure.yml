@@ -14,10 +14,11 @@ services:
   router:
     command: ["python", "-m", "services.router.main", "--listen", "tls/0.0.0.0:7447",
               "--zenoh-config", "/run/secrets/router.json5"]
-    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt]
+    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt,
+              observer.pem, observer.key, observer.json5]
     healthcheck:
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tls/localhost:7447\"]",
-             "ZENOH_CONFIG=/run/secrets/router.json5",
+             "ZENOH_CONFIG=/run/secrets/observer.json5",
              "python", "-m", "sensorimotor.transport.health", "router"]
   sim:
     environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/sim.json5}
@@ -50,3 +51,6 @@ secrets:
   ultrasound.json5: {file: "${SECRETS:-../secure/secrets}/docker/ultrasound.json5"}
   ultrasound.pem: {file: "${SECRETS:-../secure/secrets}/ultrasound.pem"}
   ultrasound.key: {file: "${SECRETS:-../secure/secrets}/ultrasound.key"}
+  observer.json5: {file: "${SECRETS:-../secure/secrets}/docker/observer.json5"}
+  observer.pem: {file: "${SECRETS:-../secure/secrets}/observer.pem"}
+  observer.key: {file: "${SECRETS:-../secure/secrets}/observer.key"}

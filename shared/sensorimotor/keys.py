@@ -17,6 +17,7 @@ controller/state                queryable           error, status, gains
 controller/control              queryable           gains, limit, damping at run time
 sim/jacobian                    queryable           ground truth, for evaluation
 sim/control                     queryable           reset, scenario changes
+up/state                        queryable           ``sensorimotor up``: its processes, restarts
 alive/<service>                 liveliness token    every service
 ==============================  ==================  ==============================
 """
@@ -26,6 +27,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ROOT = "sensorimotor"
+#: The queryables (under the robot's prefix; ``*``: each sensor), by who may ask them:
+#: the reads anyone may, the controls only an operator (``sensorimotor.secure``).
+STATE_QUERYABLES = (
+    "estimator/state",
+    "controller/state",
+    "controller/target",
+    "sim/jacobian",
+    "sensors/*/info",
+    "up/state",
+)
+CONTROL_QUERYABLES = ("sim/control", "estimator/control", "controller/control", "sensors/*/control")
 #: The services that hold an ``alive/<service>`` token but are not sensors.
 NOT_SENSORS = frozenset({"router", "sim", "estimator", "controller"})
 
@@ -63,6 +75,7 @@ class Keys:
     controller_control = property(lambda self: self._k("controller/control"))
     sim_jacobian = property(lambda self: self._k("sim/jacobian"))
     sim_control = property(lambda self: self._k("sim/control"))
+    up_state = property(lambda self: self._k("up/state"))
     #: Every sensor's features: ``sensors/*/features``.
     all_features = property(lambda self: self._k("sensors/*/features"))
     all_info = property(lambda self: self._k("sensors/*/info"))

@@ -19,7 +19,7 @@ sim            put robot/state, world/state; serve sim/jacobian, sim/control; al
 <sensor>       put sensors/<sensor>/features; serve its info and control; alive/<sensor>
 estimator      put estimator/jacobian; serve estimator/state, estimator/control
 controller     put robot/command; serve controller/target, state, control
-operator       query every */control queryable; put controller/target
+operator       query every */control queryable; put controller/target; serve up/state
 observer       nothing more
 router         everything: another host's router, which checks its own clients
 =============  ===========================================================================
@@ -28,7 +28,8 @@ Only the controller may put ``robot/command``; a sensor may put only its own fea
 only the operator may query the control queryables (a refused query ends at once with no
 reply: the router drops it and finalises the query); liveliness tokens are checked too,
 so nobody can forge ``alive/<service>``.  An identity is a user name *and* the common
-name of its certificate, both required.
+name of its certificate, both required; a linked router, its certificate alone (the
+side that dials is never told the other's user name).
 
 This module is pure (no zenoh import): the files are plain JSON, which JSON5 reads.
 """
@@ -40,6 +41,8 @@ import json
 import secrets
 import sys
 from pathlib import Path
+
+from sensorimotor.keys import CONTROL_QUERYABLES, STATE_QUERYABLES
 
 #: The sensors of every scene (a sensor's id is its service's name).
 SENSORS = ("camera", "tracker", "force", "ultrasound")
@@ -59,15 +62,6 @@ _ALL = [
     "declare_liveliness_subscriber",
     "liveliness_query",
 ]
-#: The queryables anyone may ask (reads); the ``*/control`` ones are the operator's.
-STATE_QUERYABLES = (
-    "estimator/state",
-    "controller/state",
-    "controller/target",
-    "sim/jacobian",
-    "sensors/*/info",
-)
-CONTROL_QUERYABLES = ("sim/control", "estimator/control", "controller/control", "sensors/*/control")
 
 
 def _rights(identity: str) -> dict[str, list[str]]:
@@ -99,7 +93,12 @@ def _rights(identity: str) -> dict[str, list[str]]:
             "liveliness_token": ["alive/controller"],
         }
     if identity == "operator":
-        return {"put": ["controller/target"], "query": list(CONTROL_QUERYABLES)}
+        # (``sensorimotor up`` runs as the operator and serves up/state)
+        return {
+            "put": ["controller/target"],
+            "query": list(CONTROL_QUERYABLES),
+            "declare_queryable": ["up/state"],
+        }
     if identity == "router":  # a linked router forwards its own clients' traffic
         return {message: ["**"] for message in _ALL}
     if identity == "observer":
@@ -126,7 +125,14 @@ def access_control(robot: str = "*") -> dict:
     ]
     subjects, policies = [], []
     for identity in IDENTITIES:
-        subjects.append({"id": identity, "usernames": [identity], "cert_common_names": [identity]})
+        if identity == "router":
+            # A linked router: on the side that dialled, the other's user name is never
+            # told (a password goes one way), its certificate is (TLS goes both ways).
+            subjects.append({"id": identity, "cert_common_names": [identity]})
+        else:
+            subjects.append(
+                {"id": identity, "usernames": [identity], "cert_common_names": [identity]}
+            )
         own = []
         for message, keys in _rights(identity).items():
             rule = f"{identity}-{message}"

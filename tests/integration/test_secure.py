@@ -55,7 +55,7 @@ def stack(secrets):
         s.close()
 
 
-def _refused(conf: zenoh.Config) -> bool:
+def refused(conf: zenoh.Config) -> bool:
     """Whether opening a session with ``conf`` fails (within its connect timeout)."""
     conf.insert_json5("connect/timeout_ms", "1500")
     try:
@@ -66,19 +66,19 @@ def _refused(conf: zenoh.Config) -> bool:
 
 
 def test_only_authenticated_tls_clients_connect(stack, secrets):
-    assert not _refused(client_config(stack.endpoint, secrets / "observer.json5"))
+    assert not refused(client_config(stack.endpoint, secrets / "observer.json5"))
     # No certificate, no password: the TLS handshake (client certificates required) fails.
-    assert _refused(client_config(stack.endpoint))
+    assert refused(client_config(stack.endpoint))
     # The observer's certificate with a wrong password: the login fails.
     conf = client_config(stack.endpoint, secrets / "observer.json5")
     conf.insert_json5("transport/auth/usrpwd/password", '"guess"')
-    assert _refused(conf)
+    assert refused(conf)
     # Another identity's password with the observer's certificate: still an observer's
     # certificate, and the ACL's subjects want both to match, so no rights (see below);
     # plain TCP to the TLS port: refused.
     plain = f"tcp/127.0.0.1:{stack.port}"
-    assert _refused(client_config(plain, secrets / "operator.json5"))
-    assert _refused(client_config(plain))
+    assert refused(client_config(plain, secrets / "operator.json5"))
+    assert refused(client_config(plain))
 
 
 def _rejected(stack) -> int:

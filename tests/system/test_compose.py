@@ -10,6 +10,7 @@ through the SDK).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -102,7 +103,13 @@ def stack():
         client.images.get(IMAGE)
     except docker.errors.ImageNotFound:
         subprocess.run([str(ROOT / "deploy" / "offline-images.sh")], cwd=ROOT, check=True)
-    s = Stack(client)
+    with running(Stack(client)) as s:
+        yield s
+
+
+@contextlib.contextmanager
+def running(s: Stack):
+    """``s`` up, its bus client connected; down (volumes, every profile) afterwards."""
     try:
         s.up()
         s.bus.connect(timeout=30)

@@ -4,6 +4,7 @@ own, joined only through the router-to-router link.  The robot converges."""
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import json
 import uuid
@@ -23,11 +24,19 @@ class Host(Stack):
     def __init__(self, client, file, **env):
         super().__init__(client)
         self.project = f"smmh{uuid.uuid4().hex[:6]}"
-        self.file = str(HERE / file)
+        self.files = ("-f", str(HERE / file))
         self.env.update(env)
 
     def run(self, *args, check=True, timeout=600):
-        return super().run("-f", self.file, *args, check=check, timeout=timeout)
+        files = [f if f == "-f" else str(HERE / f) for f in self.files]
+        return super().run(*files, *args, check=check, timeout=timeout)
+
+
+def gateway(client) -> str:
+    """The default bridge's address on this host (what "host-gateway" resolves to in a
+    container): the robot host's router publishes its port there only."""
+    ipam = client.networks.get("bridge").attrs["IPAM"]["Config"][0]
+    return ipam.get("Gateway") or str(next(ipaddress.ip_network(ipam["Subnet"]).hosts()))
 
 
 @pytest.fixture(scope="module")
@@ -37,20 +46,33 @@ def hosts():
         client.images.get(IMAGE)
     except Exception:
         pytest.skip(f"no image {IMAGE}: run deploy/offline-images.sh (test_compose builds it)")
-    # The default bridge's address on this host (what "host-gateway" resolves to in a
-    # container): the robot host's router publishes its port there only.
-    ipam = client.networks.get("bridge").attrs["IPAM"]["Config"][0]
-    gateway = ipam.get("Gateway") or str(next(ipaddress.ip_network(ipam["Subnet"]).hosts()))
+    with two_hosts(client) as hosts:
+        yield hosts
+
+
+@contextlib.contextmanager
+def two_hosts(client, secure=None):
+    """The robot host and the compute host up, linked router to router, and a bus
+    client on the compute host's router; plain TCP, or TLS with the secrets in
+    ``secure`` (deploy/secure/make-secrets.sh --host robot-host)."""
     robot_port, compute_port = free_port(), free_port()
-    robot = Host(client, "robot.yml", ROUTER_BIND=gateway, ROUTER_PORT=str(robot_port))
+    proto = "tcp" if secure is None else "tls"
+    extra = {} if secure is None else {"SECRETS": str(secure)}
+    robot = Host(
+        client, "robot.yml", ROUTER_BIND=gateway(client), ROUTER_PORT=str(robot_port), **extra
+    )
     compute = Host(
         client,
         "compute.yml",
         ROUTER_PORT=str(compute_port),
-        ROBOT_ROUTER=f"tcp/robot-host:{robot_port}",
+        ROBOT_ROUTER=f"{proto}/robot-host:{robot_port}",
+        **extra,
     )
-    bus = Procs("robot")
-    bus.endpoint = f"tcp/127.0.0.1:{compute_port}"
+    if secure is not None:
+        robot.files += ("-f", "robot.secure.yml")
+        compute.files += ("-f", "compute.secure.yml")
+    bus = Procs("robot", secure=secure)
+    bus.endpoint = f"{proto}/127.0.0.1:{compute_port}"
     try:
         robot.up()
         compute.up()

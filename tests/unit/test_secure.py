@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import fnmatch
 
-from sensorimotor.secure import CONTROL_QUERYABLES, IDENTITIES, SENSORS, access_control
+from sensorimotor.keys import CONTROL_QUERYABLES
+from sensorimotor.secure import IDENTITIES, SENSORS, access_control
 
 
 def allowed(acl: dict, identity: str, message: str, key: str) -> bool:
@@ -34,7 +35,8 @@ K = "sensorimotor/robot/"
 def test_the_default_is_deny_and_every_identity_needs_its_name_and_its_certificate():
     assert ACL["enabled"] and ACL["default_permission"] == "deny"
     for s in ACL["subjects"]:
-        assert s["usernames"] == [s["id"]] and s["cert_common_names"] == [s["id"]]
+        assert s["cert_common_names"] == [s["id"]]
+        assert s.get("usernames") == (None if s["id"] == "router" else [s["id"]])
     assert {s["id"] for s in ACL["subjects"]} == set(IDENTITIES)
 
 
