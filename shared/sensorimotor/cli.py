@@ -187,6 +187,7 @@ class Restarts:
         self._wait: dict[str, float] = {}
         self._started: dict[str, float] = {}
         self._at: dict[str, float] = {}
+        self.last: dict[str, tuple[int, float]] = {}  # name → (exit code, when)
 
     def exited(self, name: str) -> float:
         """Record an exit; the seconds until the restart."""
@@ -201,6 +202,29 @@ class Restarts:
         self.count[name] = self.count.get(name, 0) + 1
         self._at[name] = now + wait
         return wait
+
+    def record(self, name: str, code: int) -> None:
+        """The exit code of ``name``'s last exit (for ``up/state``)."""
+        self.last[name] = (code, self.clock())
+
+    def report(self, procs: list[tuple[str, subprocess.Popen]], wanted: list[str]) -> dict:
+        """``up/state``: each service's process, restarts and last exit."""
+        now, running = self.clock(), dict(procs)
+        out = {}
+        for name in dict.fromkeys([*running, *wanted, *self.count]):
+            p = running.get(name)
+            code, when = self.last.get(name, (None, None))
+            out[name] = {
+                "pid": None if p is None else p.pid,
+                "running": p is not None and p.poll() is None,
+                "restarts": self.count.get(name, 0),
+                "last_exit": code,
+                "exited_ago": None if when is None else round(now - when, 1),
+                "restart_in": None
+                if name not in self._at
+                else round(max(0.0, self._at[name] - now), 1),
+            }
+        return {"ok": True, "services": out}
 
     def due(self) -> list[str]:
         """The services whose restart is due now (each is then taken as started)."""
@@ -342,6 +366,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     arguments: dict[str, list[str]] = {}
+    board = None
     try:
         if not a.no_router:
             arguments["router"] = ["--listen", a.router, "--robot", a.robot, *secure["router"]]
@@ -365,9 +390,12 @@ def cmd_up(a: argparse.Namespace) -> int:
             flush=True,
         )
         restarts = Restarts()
-        while not stopping.wait(0.5):
+        board = _Board(a, _secure_configs(a.secure, ["operator"]) if a.secure else None)
+        while not stopping.wait(0.1):
+            board.serve(lambda: restarts.report(stack.procs, ["router", *wanted]))
             for name, rc in stack.poll():
                 stack.procs = [(n, p) for n, p in stack.procs if n != name]
+                restarts.record(name, rc)
                 if a.no_restart or rc == 2:  # 2: bad settings, which a restart repeats
                     print(f"[up] {name} exited with code {rc}; not restarted", flush=True)
                     code = code or (rc if rc else 0)
@@ -381,10 +409,50 @@ def cmd_up(a: argparse.Namespace) -> int:
             for name in restarts.due():
                 stack.start(name, arguments[name])
     finally:
+        if board is not None:
+            board.close()
         stack.stop()
         for s, h in old.items():
             signal.signal(s, h)
     return code
+
+
+class _Board:
+    """``up``'s own queryable, ``up/state``: its processes, their restarts and last
+    exits, for ``sensorimotor status``.  Queries queue in Zenoh's channel and are
+    answered from ``up``'s loop (no work in a Zenoh callback).  Without a router that
+    answers, ``up`` runs on without it, and says so."""
+
+    def __init__(self, a, secure: dict[str, list[str]] | None):
+        from sensorimotor.config import BusSettings
+        from sensorimotor.keys import Keys
+        from sensorimotor.transport.bus import open_session
+
+        self.key = Keys(a.robot).up_state
+        self.session = self.queryable = None
+        config = secure["operator"][1] if secure else ""  # (--zenoh-config, its file)
+        try:
+            bus = BusSettings(
+                robot=a.robot, connect=[a.router], connect_timeout=10.0, zenoh_config=config
+            )
+            self.session = open_session(bus)
+            self.queryable = self.session.declare_queryable(self.key)
+        except (ConnectionError, ValueError) as exc:
+            print(f"[up] no {self.key} queryable: {exc}", flush=True)
+
+    def serve(self, report) -> None:
+        import logging
+
+        from sensorimotor.transport.service import answer
+
+        while self.queryable is not None and (query := self.queryable.try_recv()) is not None:
+            answer(query, self.key, report, logging.getLogger("sensorimotor.up"))
+
+    def close(self) -> None:
+        if self.queryable is not None:
+            self.queryable.undeclare()
+        if self.session is not None:
+            self.session.close()
 
 
 # ------------------------------------------------------------- bus commands
@@ -451,6 +519,22 @@ def cmd_status(a) -> int:
             time.sleep(a.watch)
 
 
+def _restarts(services: dict) -> str:
+    """``up/state``'s services in one line: who was restarted, how often, and why."""
+    said = []
+    for name, sv in services.items():
+        if sv["restarts"] or not sv["running"]:
+            what = f"{name} restarted ×{sv['restarts']}"
+            if sv["last_exit"] is not None:
+                what += f" (last exit {sv['last_exit']}, {sv['exited_ago']:g} s ago)"
+            if not sv["running"]:
+                what += " — down" + (
+                    f", back in {sv['restart_in']:g} s" if sv["restart_in"] is not None else ""
+                )
+            said.append(what)
+    return "; ".join(said) or f"{len(services)} processes, none restarted"
+
+
 def _status(a, session) -> int:
     import json
 
@@ -464,10 +548,14 @@ def _status(a, session) -> int:
     )
     ok_c, ctl = _query(session, k.controller_state)
     ok_e, est = _query(session, k.estimator_state)
+    ok_u, up = _query(session, k.up_state, timeout=1.0)  # only `sensorimotor up` answers
     if a.json:
-        print(json.dumps({"alive": alive, "controller": ctl, "estimator": est}, indent=2))
+        out = {"alive": alive, "controller": ctl, "estimator": est, "up": up if ok_u else None}
+        print(json.dumps(out, indent=2))
         return 0
     print(f"robot {a.robot!r} via {a.router}: alive {', '.join(alive) or 'nothing'}")
+    if ok_u:
+        print("up: " + _restarts(up["services"]))
     if ok_c:
         y = ctl["features"]
         print(

@@ -223,6 +223,18 @@ def _child_running(parent: int, module: str) -> int | None:
     return None
 
 
+def _up_state(endpoint: str, robot: str, timeout: float = 20.0) -> dict:
+    """``up``'s own ``up/state`` (it reconnects to a restarted router, so retry)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with zenoh.open(client_config(endpoint)) as s:
+            for r in s.get(f"sensorimotor/{robot}/up/state?format=json", timeout=2.0):
+                if r.ok is not None:
+                    return json.loads(r.ok.payload.to_bytes())
+        time.sleep(0.5)
+    raise AssertionError(f"no reply on up/state within {timeout} s")
+
+
 def test_up_restarts_a_service_and_the_router_that_die(port):
     """SIGKILL the estimator, then the router: up says so, restarts each after its
     backoff, and the stack is whole again (the others reconnect to the new router)."""
@@ -238,6 +250,20 @@ def test_up_restarts_a_service_and_the_router_that_die(port):
                 assert time.monotonic() < deadline, f"{module} not restarted"
                 time.sleep(0.2)
             assert alive(endpoint, "rs", expected, timeout=40) == expected
+        # up/state (and so `sensorimotor status`) says who was restarted and why
+        board = _up_state(endpoint, "rs")
+        for name in ("estimator", "router"):
+            sv = board["services"][name]
+            assert sv["restarts"] == 1 and sv["last_exit"] == -9 and sv["running"], board
+        assert board["services"]["sim"]["restarts"] == 0
+        cli = [sys.executable, "-m", "sensorimotor.cli"]
+        status = subprocess.run(
+            [*cli, "status", "--robot", "rs", "--router", endpoint],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert "up: estimator restarted ×1 (last exit -9," in status.stdout, status.stdout
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
     finally:
