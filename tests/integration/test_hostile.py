@@ -7,6 +7,7 @@ Seeded and bounded: ``FUZZ_PER_KEY`` generated payloads per key (a few seconds i
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 
@@ -15,7 +16,14 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import SCHEMA_VERSION, encode
-from sensorimotor.transport.local import LocalStack, NoReply, wait_for
+from sensorimotor.transport.local import (
+    LocalStack,
+    NoReply,
+    flood_payloads,
+    queryables,
+    rss_mb,
+    wait_for,
+)
 from tests.integration.conftest import sim_answered, sim_status
 
 pytestmark = pytest.mark.integration
@@ -164,12 +172,14 @@ def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
             for _ in range(FUZZ_PER_KEY):
                 stack.client.put(stack.key(key), generated(rng, kind))
             sent[key] = sent.get(key, 0) + FUZZ_PER_KEY
-        for key in ("sim/control", "controller/control", "estimator/control", "estimator/state"):
+        for key in queryables("tracker"):  # every queryable of the stack
             for _ in range(FUZZ_PER_KEY // 5):
                 try:
                     stack.query(key, generated(rng, "request"), timeout=5.0)
                 except NoReply:
                     pass
+                refused[key] = refused.get(key, 0) + 1
+        print(f"fuzzed: puts {sent}; queries {refused}")
         time.sleep(1.0)
         stack.wait_alive(*SERVICES[1:], timeout=5.0)  # every token still held
         for name, proc in stack.procs.items():
@@ -237,13 +247,6 @@ def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_a
     assert procs.procs["estimator"].poll() is None
 
 
-def rss_mb(pid: int) -> float:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise LookupError("no VmRSS")
-
-
 def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
     """5 s of commands (absurd: refused) and ground-truth queries as fast as a client can
     send: the sim's queues are bounded (the oldest dropped, counted), its RSS stays
@@ -271,3 +274,40 @@ def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
     procs.client.put(key, command)
     wait_for(lambda: sim_status(procs)["commands"] == c0 + 1, 10, "a good command applied")
     print(f"flood: {sent} commands in 5 s, sim RSS {before:.0f} → {peak:.0f} MB, {st}")
+
+
+def test_a_flood_of_every_key_and_queryable_stops_no_service(request):
+    """5 s of every kind of put a client can make (commands, junk states, features from
+    ever new sensor ids and stamped 10⁹ ahead, targets, Jacobians) and queries on every
+    queryable, as fast as one client sends them, against the whole planar stack in
+    realtime: every service lives, each one's RSS stays within 150 MB of where it
+    started (bench/flood.py measures 20 s: under 50 MB), and the loop converges after."""
+    stack = LocalStack("fl" + str(abs(hash(request.node.nodeid)) % 10**6), quiet=True)
+    names = ("router", "sim", "tracker", "estimator", "controller")
+    try:
+        stack.start("router")
+        for name in names[1:]:
+            stack.start(name, "--scene", "planar")
+        stack.connect()
+        stack.wait_alive(*names[1:], timeout=60)
+        wait_for(lambda: controller(stack)["features"] is not None, 60, "the loop")
+        home = controller(stack)
+        before = {n: rss_mb(stack.procs[n].pid) for n in names}
+        asked = itertools.cycle(queryables("tracker"))
+        end, sent = time.monotonic() + 5.0, 0
+        for key, payload in flood_payloads():
+            stack.client.put(stack.key(key), payload)
+            sent += 1
+            if sent % 7 == 0:
+                stack.client.get(stack.key(next(asked)), handler=lambda _r: None, timeout=1.0)
+            if sent % 500 == 0 and time.monotonic() > end:
+                break
+        after = {n: rss_mb(stack.procs[n].pid) for n in names}
+        for name, proc in stack.procs.items():
+            assert proc.poll() is None, f"{name} exited: {stack.output()}"
+        assert all(after[n] - before[n] < 150 for n in names), (before, after)
+        stack.client.put(stack.key("controller/target"), json.dumps({"target": home["target"]}))
+        wait_for(lambda: controller(stack)["status"] == "converged", 60, "the loop converging")
+        print(f"stack flood: {sent} puts in 5 s; RSS {before} → {after} MB")
+    finally:
+        stack.close()

@@ -190,6 +190,69 @@ class LocalStack:
                 pass
 
 
+def rss_mb(pid: int) -> float:
+    """The resident memory of process ``pid``, MB (Linux)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise LookupError(f"no VmRSS for process {pid}")
+
+
+def queryables(sensor: str) -> list[str]:
+    """Every queryable of a stack whose sensor is ``sensor`` (keys under the robot)."""
+    from sensorimotor.keys import CONTROL_QUERYABLES, STATE_QUERYABLES
+
+    return [q.replace("*", sensor) for q in (*STATE_QUERYABLES, *CONTROL_QUERYABLES)]
+
+
+def features(sensor: str, state_seq: int, names, y, sigma=0.5) -> bytes:
+    """A well-formed features message as a client (a fake sensor) would put it."""
+    import numpy as np
+
+    from sensorimotor.messages import encode
+
+    y = np.asarray(y, dtype=float)
+    return encode(
+        "features",
+        t=0.0,
+        seq=1,
+        source=sensor,
+        sensor=sensor,
+        modality="tracker",
+        names=list(names),
+        y=y,
+        sigma=np.full(y.shape, float(sigma)),
+        calibration="c0",
+        state_seq=state_seq,
+    )
+
+
+def flood_payloads():
+    """A flood's (key, payload) pairs, round-robin forever, on every key a client can
+    put: commands, junk states and Jacobians, features stamped 10⁹ states ahead on the
+    tracker's key and on ever new sensor ids, targets."""
+    import itertools
+
+    import numpy as np
+
+    from sensorimotor.messages import encode
+
+    def fake(sensor: str, seq: int) -> bytes:
+        return features(sensor, seq, ["u1", "v1"], [1.0, 2.0])
+
+    command = encode("command", t=0.0, seq=1, source="flood", u=np.array([0.01, -0.01]))
+    target = json.dumps({"target": [300.0, 150.0]}).encode()
+    junk = b"\x93\x01\x02"  # a msgpack array, not a map: refused by every decoder
+    for k in itertools.count():
+        yield "robot/command", command
+        yield "robot/state", junk
+        yield "world/state", junk
+        yield "sensors/tracker/features", fake("tracker", 10**9)
+        yield f"sensors/fake{k}/features", fake(f"fake{k}", 1)
+        yield "controller/target", target
+        yield "estimator/jacobian", junk
+
+
 def wait_for(pred, timeout: float = 10.0, what: str = "condition"):
     """Poll ``pred`` until it returns something true (returned), or TimeoutError."""
     deadline = time.monotonic() + timeout
