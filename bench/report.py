@@ -54,6 +54,16 @@ BENCHMARKS = {
         "python bench/closed_loop.py",
         "over Zenoh, every service a process: cycles/s, features→command latency, steps",
     ),
+    "secure": (
+        "python bench/secure.py",
+        "the secure profile's cost (TLS, mTLS, passwords, ACL) on the lockstep cycle rate, "
+        "as a ratio against plain TCP in the same run",
+    ),
+    "flood": (
+        "python bench/flood.py",
+        "every service's memory under a 20 s flood of every key and queryable, and the "
+        "loop afterwards",
+    ),
 }
 
 
