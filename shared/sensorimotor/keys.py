@@ -28,16 +28,23 @@ from dataclasses import dataclass
 
 ROOT = "sensorimotor"
 #: The queryables (under the robot's prefix; ``*``: each sensor), by who may ask them:
-#: the reads anyone may, the controls only an operator (``sensorimotor.secure``).
+#: the reads anyone may, the controls only an operator (``sensorimotor.secure``).  A
+#: query on controller/target with a payload sets y*, so it is a control (its reading is
+#: in controller/state too).
 STATE_QUERYABLES = (
     "estimator/state",
     "controller/state",
-    "controller/target",
     "sim/jacobian",
     "sensors/*/info",
     "up/state",
 )
-CONTROL_QUERYABLES = ("sim/control", "estimator/control", "controller/control", "sensors/*/control")
+CONTROL_QUERYABLES = (
+    "sim/control",
+    "estimator/control",
+    "controller/control",
+    "controller/target",
+    "sensors/*/control",
+)
 #: The services that hold an ``alive/<service>`` token but are not sensors.
 NOT_SENSORS = frozenset({"router", "sim", "estimator", "controller"})
 

@@ -19,7 +19,8 @@ sim            put robot/state, world/state; serve sim/jacobian, sim/control; al
 <sensor>       put sensors/<sensor>/features; serve its info and control; alive/<sensor>
 estimator      put estimator/jacobian; serve estimator/state, estimator/control
 controller     put robot/command; serve controller/target, state, control
-operator       query every */control queryable; put controller/target; serve up/state
+operator       query every */control queryable and controller/target (a query with a
+               payload sets y*); put controller/target; serve up/state
 observer       nothing more
 router         everything: another host's router, which checks its own clients
 =============  ===========================================================================

@@ -132,7 +132,8 @@ def test_an_observer_reads_state_and_is_refused_control_at_once(stack):
         replies = list(s.get(stack.key("controller/state?format=json"), timeout=5.0))
         assert replies and replies[0].ok is not None
         assert "status" in json.loads(replies[0].ok.payload.to_bytes())
-        for key in ("estimator/control", "sim/control", "controller/control"):
+        # (a query on controller/target with a payload sets y*: it is a control)
+        for key in ("estimator/control", "sim/control", "controller/control", "controller/target"):
             t0 = time.monotonic()
             replies = list(s.get(stack.key(key), payload=json.dumps({"op": "status"}), timeout=5.0))
             assert replies == []
