@@ -478,13 +478,18 @@ def _query(session, key: str, payload: bytes | None = None, timeout: float = 5.0
     import json
 
     kwargs = {} if payload is None else {"payload": payload}
+    t0 = time.monotonic()
     for r in session.get(key + "?format=json", timeout=timeout, **kwargs):
         raw = (r.ok or r.err).payload.to_bytes()
         try:
             return r.ok is not None, json.loads(raw)
         except ValueError:
             return False, {"error": raw.decode(errors="replace")}
-    return False, {"error": f"no reply from {key} (is the stack up?)"}
+    if time.monotonic() - t0 < timeout / 2:  # ended at once: nobody serves it to us
+        why = "nothing serves it, or the router's access control refused this identity"
+    else:
+        why = "is the stack up?"
+    return False, {"error": f"no reply from {key} ({why})"}
 
 
 def _floats(name: str, text: str, size: int | None = None) -> list[float]:

@@ -175,3 +175,14 @@ def test_the_cli_logs_in_with_its_zenoh_config_and_the_loop_converges(stack, sec
     assert "alive controller, estimator, router, sim, tracker" in out.stdout
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
     assert out.returncode == 1 and "no stack at" in out.stderr
+    # the observer may not set the target: refused at once, and said so
+    cmd[3:4] = ["target"]
+    t0 = time.monotonic()
+    out = subprocess.run(
+        [*cmd, "--zenoh-config", str(secrets / "observer.json5"), "--", "300,150"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert out.returncode == 1 and "access control refused" in out.stdout, out
+    assert time.monotonic() - t0 < 10.0
