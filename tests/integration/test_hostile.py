@@ -306,6 +306,10 @@ def test_a_flood_of_every_key_and_queryable_stops_no_service(request):
         for name, proc in stack.procs.items():
             assert proc.poll() is None, f"{name} exited: {stack.output()}"
         assert all(after[n] - before[n] < 150 for n in names), (before, after)
+        # Thousands of invented sensor ids: the estimator tracks 64 at most (its state
+        # reply grew to 3.5 MB with 20 000 of them), the tracker among them.
+        ok, raw = stack.query("estimator/state")
+        assert ok and len(raw["sensors"]) <= 64 and "tracker" in raw["sensors"], raw["sensors"]
         stack.client.put(stack.key("controller/target"), json.dumps({"target": home["target"]}))
         wait_for(lambda: controller(stack)["status"] == "converged", 60, "the loop converging")
         print(f"stack flood: {sent} puts in 5 s; RSS {before} → {after} MB")

@@ -221,6 +221,7 @@ def test_in_realtime_a_burst_of_commands_moves_the_robot_one_step_per_period(pro
         st = sim_status(procs)
         assert worst <= 1.0 + 1e-9, worst
         assert st["commands"] + st["superseded"] == 100 and st["superseded"] > 0
+        print(f"burst: largest x_target change per period {worst:.4f} x max_step; {st}")
     finally:
         log.sub.undeclare()
 
