@@ -113,7 +113,11 @@ services:
 
   controller:
     <<: *service
-    command: ["python", "-m", "services.controller.main"]
+    # its targets survive a restart (the default target otherwise)
+    command: ["python", "-m", "services.controller.main", "--state-file",
+              "/data/controller.state"]
+    volumes:
+      - controller-data:/data
     depends_on:
       estimator:
         condition: service_healthy
@@ -123,6 +127,7 @@ services:
 
 volumes:
   estimator-data:
+  controller-data:
 
 networks:
   bus:

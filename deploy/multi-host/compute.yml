@@ -56,10 +56,14 @@ services:
 
   controller:
     <<: *service
-    command: ["python", "-m", "services.controller.main"]
+    command: ["python", "-m", "services.controller.main", "--state-file",
+              "/data/controller.state"]
+    volumes:
+      - controller-data:/data
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "sensorimotor.transport.health", "controller"]
 
 volumes:
   estimator-data:
+  controller-data:

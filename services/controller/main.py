@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import time
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -33,6 +35,7 @@ import zenoh
 
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
+from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import (
@@ -74,6 +77,15 @@ class ControllerSettings:
         Use a sensor's features only while it holds its liveliness token.
     converged_fraction : float
         ‖e‖/‖e₀‖ below which the status is converged.
+    tolerance : list of float, optional
+        Per feature, in its units, |yᵢ − yᵢ*| within which the target is reached (the
+        absolute test; default 3 × each feature's declared σ).
+    stall_after : int
+        Actions without 1% progress after which the reason says ``no progress``.
+    state_file : str
+        Where the controller keeps the targets it was given, so that a restart servoes
+        to them, not to the default ("" for nowhere); a file it cannot read is moved
+        aside (``<name>.bad-<time>``) and the defaults apply.
     lockstep_wait, realtime_wait : float
         Seconds to wait for features of the latest state before acting with the latest
         there are, in lockstep and in realtime mode.
@@ -100,6 +112,9 @@ class ControllerSettings:
     stale_periods: int = _D["stale_periods"]
     announced_only: bool = True
     converged_fraction: float = _D["converged_fraction"]
+    tolerance: list[float] | None = None
+    stall_after: int = _D["stall_after"]
+    state_file: str = ""
     lockstep_wait: float = _D["lockstep_wait"]
     realtime_wait: float = _D["realtime_wait"]
     recover_after: int = _D["recover_after"]
@@ -132,6 +147,8 @@ class ControllerService:
             stale_periods=s.stale_periods,
             announced_only=s.announced_only,
             converged_fraction=s.converged_fraction,
+            tolerance=s.tolerance,
+            stall_after=s.stall_after,
             recover_after=s.recover_after,
             probe_after=s.probe_after,
             probe_fraction=s.probe_fraction,
@@ -142,6 +159,7 @@ class ControllerService:
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0}
+        self._load_targets()
         self._bad = RateLimitedLog(log)
         # (seq, sim time, wall time, mode, the sim's rejected count) of the state to act on
         self._pending: tuple[int, float, float, str, int] | None = None
@@ -222,6 +240,32 @@ class ControllerService:
             except INPUT_ERRORS as exc:
                 self._reject("state", exc)
 
+    def _load_targets(self) -> None:
+        """The targets kept in ``state_file`` by an earlier run, if any."""
+        path = self.settings.state_file
+        if not path or not Path(path).exists():
+            return
+        try:
+            kept = load_state(path, max_bytes=1 << 20)
+            self.servo.restore_targets(kept.get("targets"))
+        except (OSError, *INPUT_ERRORS) as exc:
+            aside = f"{path}.bad-{time.strftime('%Y%m%dT%H%M%S')}"
+            log.warning("state file %s unreadable (%.200s): moved to %s", path, exc, aside)
+            try:
+                os.replace(path, aside)
+            except OSError:
+                pass
+            return
+        log.info("targets kept from the last run: %s", self.servo.targets())
+
+    def _save_targets(self) -> None:
+        if not self.settings.state_file:
+            return
+        try:
+            save_state({"targets": self.servo.targets()}, self.settings.state_file)
+        except OSError as exc:
+            log.warning("state file %s: cannot write: %s", self.settings.state_file, exc)
+
     def set_target(self, request: dict[str, Any]) -> dict[str, Any]:
         if "target" not in request:
             raise ValueError(
@@ -230,6 +274,7 @@ class ControllerService:
         y = self.servo.set_target(request["target"])
         names = self.servo.target_features
         log.info("target %s (%s)", np.round(y, 6).tolist(), ", ".join(names))
+        self._save_targets()
         return {"ok": True, "target": y.tolist(), "features": names}
 
     def on_target_put(self, sample) -> None:
@@ -346,6 +391,7 @@ def parse(argv=None) -> ControllerSettings:
     )
     ap.add_argument("--damping", type=float)
     ap.add_argument("--stale-after", type=float)
+    ap.add_argument("--state-file", help="keep the targets there across restarts")
     a = ap.parse_args(argv)
     target = config.float_list("--target", a.target) if a.target else None
     return config.load(
@@ -358,6 +404,7 @@ def parse(argv=None) -> ControllerSettings:
             "limit": a.limit,
             "damping": a.damping,
             "stale_after": a.stale_after,
+            "state_file": a.state_file,
         },
     )
 

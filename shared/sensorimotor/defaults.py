@@ -38,6 +38,7 @@ CONTROLLER = {
     "stale_after": 1.0,  # s: features or Jacobian older than this hold the robot (wall)
     "stale_periods": 3,  # control periods (robot states) after which they hold it too
     "converged_fraction": 0.05,  # ‖e‖/‖e₀‖ below which the status is converged
+    "stall_after": 40,  # actions without 1% progress before the reason says so
     "recover_after": 10,  # robot states with a feature lost before going back
     "probe_after": 10,  # actions pinned at a bound without progress before a probe
     "probe_fraction": 0.05,  # the probe's step, a fraction of the box width

@@ -227,3 +227,38 @@ def test_the_robot_stops_within_3_periods_of_losing_the_estimator(stack):
     assert periods <= STOP_PERIODS + 1e-6, periods
     print(f"killed estimator: last motion {periods:.1f} periods after its last Jacobian")
     wait_for(lambda: _controller(stack)["status"] == "stale", 5.0, "the controller to hold")
+
+
+def test_a_restarted_controller_keeps_its_target(tmp_path):
+    """The controller keeps the targets it was given in its state file: killed and
+    started again, it servoes to the one set, not to the scene's default; a state file
+    it cannot read is moved aside and the default applies."""
+    state = tmp_path / "controller.state"
+    s = LocalStack("keep", quiet=True)
+    args = ("--scene", "planar", "--state-file", str(state))
+    try:
+        s.start("router")
+        s.start("sim", "--scene", "planar", "--mode", "lockstep")
+        s.start("tracker", "--scene", "planar")
+        s.start("controller", *args)
+        s.connect()
+        s.wait_alive("sim", "tracker", "controller", timeout=40)
+        default = _controller(s)["target"]
+        wanted = [default[0] - 20.0, default[1] + 10.0]
+        ok, out = s.query("controller/target?format=json", json.dumps({"target": wanted}))
+        assert ok, out
+        s.procs["controller"].kill()
+        s.procs["controller"].wait()
+        s.start("controller", *args)
+        s.wait_alive("controller", timeout=40)
+        assert _controller(s)["target"] == pytest.approx(wanted)
+        # An unreadable file: aside, and the default again.
+        s.procs["controller"].kill()
+        s.procs["controller"].wait()
+        state.write_bytes(b"\x93garbage")
+        s.start("controller", *args)
+        s.wait_alive("controller", timeout=40)
+        assert _controller(s)["target"] == pytest.approx(default)
+        assert [p.name for p in tmp_path.glob("controller.state.bad-*")]
+    finally:
+        s.close()

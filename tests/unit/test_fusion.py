@@ -381,6 +381,63 @@ def test_announced_only_takes_features_from_sensors_holding_a_token():
     assert s.latest["kappa"].value is None and s.counts["unannounced"] == 2
 
 
+def _sigma_reading(k, y, sigma):
+    return Features("cam", 0.05 * k, k, NAMES, np.asarray(y, float), np.asarray(sigma), "")
+
+
+def test_converged_absolutely_within_the_tolerance_per_feature_and_relatively():
+    s, _ = servo(target=[-6.0, -0.3], gain=0.1)
+    s.on_jacobian(NAMES, TASK, A_TRUE)
+    s.on_features(_sigma_reading(1, [-4.0, -0.2], [0.05, 0.005]))
+    s.action()  # e₀ = ‖(2, 0.1)‖
+    # 3σ = (0.15, 0.015): κ inside, θ outside: neither test passes
+    s.on_features(_sigma_reading(2, [-5.9, -0.28], [0.05, 0.005]))
+    assert s.action()[1] == "converging" and s.within_tolerance is False
+    assert s.report()["tolerance"] == pytest.approx([0.15, 0.015])
+    s.on_features(_sigma_reading(3, [-5.9, -0.29], [0.05, 0.005]))
+    assert s.action()[1] == "converged"
+    # by the absolute test alone: ‖e‖ = 0.1005 > 0.05 ‖e₀‖ = 0.1001
+    assert s.within_tolerance is True and s.converged_relative is False
+    # an explicit tolerance, in the features' units
+    s2, _ = servo(target=[-6.0, -0.3], tolerance=[0.5, 0.05])
+    s2.on_jacobian(NAMES, TASK, A_TRUE)
+    s2.on_features(_sigma_reading(1, [-5.6, -0.27], [0.0, 0.0]))
+    assert s2.action()[1] == "converged" and s2.converged_relative is False
+    with pytest.raises(ValueError, match="tolerance"):
+        servo(tolerance=[0.5, -1.0])
+
+
+def test_a_target_re_sent_unchanged_changes_nothing():
+    s, _ = servo(target=[-6.0, -0.3])
+    s.on_jacobian(NAMES, TASK, A_TRUE)
+    s.on_features(_sigma_reading(1, [-4.0, -0.2], [0.0, 0.0]))
+    s.action()
+    e0 = s.e0_norm
+    s.on_features(_sigma_reading(2, [-5.95, -0.299], [0.0, 0.0]))
+    assert s.action()[1] == "converged"
+    s.set_target([-6.0, -0.3])
+    assert s.e0_norm == e0 and s.action()[1] == "converged"
+    s.set_target([-5.0, -0.3])  # a new one: measured afresh
+    assert s.e0_norm is None
+
+
+def test_an_unreachable_target_says_no_progress():
+    s, _ = servo(target=[-60.0, -3.0], stall_after=5, limit=None)
+    s.on_jacobian(NAMES, TASK, A_TRUE)
+    for k in range(1, 5):
+        s.on_features(_sigma_reading(k, [-4.0, -0.2], [0.0, 0.0]))
+        s.action()
+        assert s.reason is None or "no progress" not in s.reason
+    s.on_features(_sigma_reading(5, [-4.0, -0.2], [0.0, 0.0]))
+    s.action()
+    s.on_features(_sigma_reading(6, [-4.0, -0.2], [0.0, 0.0]))
+    _, st = s.action()
+    assert st == "converging" and "no progress for 5 actions" in s.reason
+    s.on_features(_sigma_reading(7, [-10.0, -0.5], [0.0, 0.0]))  # it moves: progress
+    s.action()
+    assert s.reason is None or "no progress" not in s.reason
+
+
 def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():
     s, _ = servo(recover_after=3, limit=None)
     names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
@@ -834,3 +891,19 @@ def test_a_switch_hands_over_what_was_learned_and_a_bad_snapshot_changes_nothing
         f.restore(snap)
     assert f.method == "kalman"
     np.testing.assert_array_equal(f.jacobian(), before)
+
+
+def test_the_targets_round_trip_and_a_bad_one_changes_nothing():
+    s, _ = servo()
+    s.set_target([-5.0, -0.2])
+    kept = s.targets()
+    assert kept == {"kappa,theta": [-5.0, -0.2]}
+    t, _ = servo()
+    t.restore_targets(kept)
+    assert t.target.tolist() == [-5.0, -0.2]
+    for bad in ({"kappa,theta": [1.0]}, {"nope": [1.0, 2.0]}, {"kappa,theta": ["x", 1]}, []):
+        u, _ = servo()
+        before = u.target.copy()
+        with pytest.raises(ValueError):
+            u.restore_targets(bad)
+        assert u.target.tolist() == before.tolist()

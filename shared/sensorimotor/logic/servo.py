@@ -10,10 +10,16 @@ the scene's ``feature_scale``.  The direction of e is kept, as ``sat`` promises.
 Status, as ``controller/state`` reports it:
 
 - ``converging``: acting;
-- ``converged``: ‖y − y*‖ ≤ ``converged_fraction`` · ‖e₀‖ (e₀: the error when the target
-  was set), or within ``NOISE_FLOOR`` × the features' declared ‖σ‖ (a target set where
-  the robot nearly stands is reached when the error is noise), still acting (the law's
-  own u is then small); it stays converged until the error exceeds twice that;
+- ``converged``: relatively, ‖y − y*‖ ≤ ``converged_fraction`` · ‖e₀‖ (e₀: the error
+  when the target was set), or absolutely, every |yᵢ − yᵢ*| ≤ its ``tolerance`` (in the
+  feature's units; default ``NOISE_FLOOR`` × its declared σ: a target set where the
+  robot nearly stands is reached when the error is noise), still acting (the law's own
+  u is then small); it stays converged until both are exceeded twice over.  A target
+  re-sent unchanged changes nothing (e₀ included).  ``controller/state`` reports both
+  tests (``converged_relative``, ``within_tolerance``).  While converging, an error that
+  has not improved by 1% in ``stall_after`` actions gets the reason ``no progress for N
+  actions`` (with the workspace bound it is pinned at, if any): an unreachable target
+  says so;
 - ``holding``: a feature the target needs is lost (its sensor said so, or went), or
   there is no usable Jacobian: u = 0;
 - ``recovering``: a feature has been lost (by its sensor's own account, not because the
@@ -93,7 +99,7 @@ _D = defaults.CONTROLLER
 #: Bounds of the gains: λ beyond 2 overshoots even with the true Jacobian; a damping of
 #: 1e300 or a limit of 1e-300 gave u = 0 while the status said converging.
 GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
-#: ‖y − y*‖ within this many times the features' declared noise (‖σ‖) is converged too.
+#: |yᵢ − yᵢ*| within this many times feature i's declared σ is reached (the default tolerance).
 NOISE_FLOOR = 3.0
 #: Actions without progress towards a tour's waypoint before it is skipped.
 TOUR_PATIENCE = 20
@@ -139,6 +145,11 @@ class Servo:
         (:meth:`on_sensor_alive`); in process, the caller vouches for its sensors.
     converged_fraction : float
         ‖e‖ / ‖e₀‖ below which the status is ``converged``.
+    tolerance : list of float, optional
+        Per feature, in its units: |yᵢ − yᵢ*| within which it is reached (the absolute
+        test); default ``NOISE_FLOOR`` × its declared σ.
+    stall_after : int
+        Actions without a 1% improvement after which ``reason`` says so (0: never).
     recover_after : int
         Robot states with a feature lost before going back to the last pose where all
         were measured (module notes); 0 holds instead.  (With 30% dropout, 10 losses in
@@ -168,6 +179,8 @@ class Servo:
         stale_periods: int = _D["stale_periods"],
         announced_only: bool = False,
         converged_fraction: float = _D["converged_fraction"],
+        tolerance=None,
+        stall_after: int = _D["stall_after"],
         recover_after: int = _D["recover_after"],
         probe_after: int = _D["probe_after"],
         probe_fraction: float = _D["probe_fraction"],
@@ -242,6 +255,13 @@ class Servo:
         self.set_gains(gain=gain, limit=limit, damping=damping)
         self.stale_after = _positive("stale_after", stale_after)
         self.converged_fraction = _positive("converged_fraction", converged_fraction)
+        self.tolerance = None if tolerance is None else check.vector("tolerance", tolerance)
+        if self.tolerance is not None and not (self.tolerance > 0).all():
+            raise ValueError(f"tolerance: expected positive numbers, got {self.tolerance}")
+        self.stall_after = check.count("stall_after", stall_after)
+        self._stalled_for, self._stalled_best = 0, np.inf
+        self.within_tolerance: bool | None = None
+        self.converged_relative: bool | None = None
         self._targets: dict[tuple[str, ...], np.ndarray] = {}  # y* set per feature set
         self._use(cls.feature_set())
         if target is not None:
@@ -278,12 +298,37 @@ class Servo:
             raise ValueError(
                 f"target: expected {self.m} finite numbers ({', '.join(self.features)}), got {got}"
             )
+        same = fs is self.feature_set and np.array_equal(y, self.target)
         self._targets[fs.names] = y
         self.target_features = list(fs.names)
-        if fs is self.feature_set:
+        if fs is self.feature_set and not same:  # (re-sent unchanged: nothing changes)
             self.target = y
             self.e0_norm = None  # measured at the next features
+            self._stalled_for, self._stalled_best = 0, np.inf
         return y
+
+    def targets(self) -> dict[str, list[float]]:
+        """Every target set, by its feature set: ``"kappa,theta"`` → y* (what
+        :meth:`restore_targets` takes back)."""
+        return {",".join(names): y.tolist() for names, y in self._targets.items()}
+
+    def restore_targets(self, kept) -> None:
+        """Targets from :meth:`targets` (a restart's); ValueError, changing nothing,
+        unless each is a feature set of the scene with as many finite numbers."""
+        if not isinstance(kept, dict):
+            raise ValueError(f"targets: expected a map, got {type(kept).__name__}")
+        sets = {",".join(fs.names): fs for fs in self.scene.feature_sets}
+        new = {}
+        for key, y in kept.items():
+            if key not in sets:
+                raise ValueError(f"targets: {key!r} is not a feature set of {self.scene.name}")
+            fs = sets[key]
+            new[fs.names] = check.vector(f"targets[{key}]", y, fs.m)
+        self._targets.update(new)
+        if self.feature_set.names in new:
+            self.target = new[self.feature_set.names]
+            self.target_features = list(self.feature_set.names)
+            self.e0_norm = None
 
     def set_gains(self, **changes) -> dict[str, Any]:
         """Set any of ``gain`` (λ), ``limit`` (the saturation; None: none) and ``damping``
@@ -668,13 +713,18 @@ class Servo:
         # so that noise at the threshold does not flap the status)
         # ... or within the sensors' noise: a target set near where the robot stands
         # (e₀ itself of the order of σ) is reached when ‖e‖ is noise, not 5% of it
-        noise = float(np.sqrt(sum(self.latest[n].sigma ** 2 for n in self.features)))
-        bound = max(self.converged_fraction * max(self.e0_norm, 1e-300), NOISE_FLOOR * noise)
-        done = norm <= (2.0 * bound if self.status == "converged" else bound)
+        slack = 2.0 if self.status == "converged" else 1.0
+        tol = self.tolerances()
+        self.converged_relative = norm <= slack * self.converged_fraction * self.e0_norm
+        self.within_tolerance = bool(np.all(np.abs(e) <= slack * tol))
+        done = self.converged_relative or self.within_tolerance
         if self._pinned(norm, done):
             return self._probe(at)
         self.status = "converged" if done else "converging"
         reasons = []
+        stalled = self._stalled(norm, done)
+        if stalled:
+            reasons.append(f"no progress for {stalled} actions")
         if act.near_singular:
             reasons.append(
                 f"Â is near-singular (condition number {act.condition:.3g})"
@@ -713,6 +763,31 @@ class Servo:
         self.counts["recovering"] += 1
         self.last_u = back
         return back, self.status
+
+    def _tolerance_report(self) -> list[float] | None:
+        try:
+            return self.tolerances().tolist()
+        except KeyError:  # a feature not measured yet
+            return None
+
+    def tolerances(self) -> np.ndarray:
+        """The absolute test's |yᵢ − yᵢ*| per feature: ``tolerance``, else ``NOISE_FLOOR``
+        × the declared σ (0 where a sensor declares none: then only the relative test)."""
+        if self.tolerance is not None and self.tolerance.shape == (self.m,):
+            return self.tolerance
+        return NOISE_FLOOR * np.array([self.latest[n].sigma for n in self.features])
+
+    def _stalled(self, norm: float, done: bool) -> int:
+        """Actions in a row, while converging, that did not bring the error 1% below its
+        best; that count once it reaches ``stall_after``, else 0."""
+        if done or not self.stall_after:
+            self._stalled_for, self._stalled_best = 0, np.inf
+            return 0
+        if norm < 0.99 * self._stalled_best:
+            self._stalled_for, self._stalled_best = 0, norm
+            return 0
+        self._stalled_for += 1
+        return self._stalled_for if self._stalled_for >= self.stall_after else 0
 
     def _pinned(self, norm: float, done: bool) -> bool:
         """Count, over one stay pinned at a bound (it ends when nothing is pinned, or at
@@ -820,6 +895,11 @@ class Servo:
             "stale_periods": self.stale_periods,
             "conflicts": self.conflicts(now),
             "converged_fraction": self.converged_fraction,
+            "converged_relative": self.converged_relative,
+            "within_tolerance": self.within_tolerance,
+            "tolerance": None
+            if not self.latest and self.tolerance is None
+            else self._tolerance_report(),
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
