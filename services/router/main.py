@@ -51,6 +51,7 @@ def parse(argv=None) -> RouterSettings:
     ap.add_argument("--connect", action="append", help="another router to link to (repeatable)")
     ap.add_argument("--robot", help="robot id")
     config._zenoh_config_argument(ap)
+    config.log_level_argument(ap)
     a = ap.parse_args(argv)
     return config.load(
         RouterSettings,
@@ -66,8 +67,8 @@ def parse(argv=None) -> RouterSettings:
 
 
 def cli(argv=None) -> int | str:
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
+        logging.basicConfig(level=config.log_level(), format="%(name)s: %(message)s")
         settings = parse(argv)
         return main(settings)
     except ValueError as exc:  # bad settings, or a Zenoh config file that is not one

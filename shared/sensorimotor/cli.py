@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -357,6 +359,10 @@ def cmd_up(a: argparse.Namespace) -> int:
         print(f"sensorimotor up: {exc}", file=sys.stderr)
         return 2
 
+    if a.log_level:  # for every service started (and restarted) from here
+        from sensorimotor.config import LOG_LEVEL
+
+        os.environ[LOG_LEVEL] = a.log_level
     stack = Stack(grace=a.grace)
     stopping = threading.Event()
 
@@ -366,7 +372,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     arguments: dict[str, list[str]] = {}
-    board = None
+    board = run_dir = None
     try:
         if not a.no_router:
             arguments["router"] = ["--listen", a.router, "--robot", a.robot, *secure["router"]]
@@ -375,12 +381,16 @@ def cmd_up(a: argparse.Namespace) -> int:
                 print(f"sensorimotor up: the router did not listen on {a.router}", file=sys.stderr)
                 return 1
         common = ["--robot", a.robot, "--connect", a.router]
+        # What a restarted controller must not forget (its targets), for this run only.
+        run_dir = Path(tempfile.mkdtemp(prefix="sensorimotor-up-"))
+        kept = {"controller": ["--state-file", str(run_dir / "controller.state")]}
         for name in wanted:
             arguments[name] = [
                 *common,
                 "--scene",
                 a.scene,
                 *secure[name],
+                *kept.get(name, []),
                 *per_service.get(name, []),
             ]
             stack.start(name, arguments[name])
@@ -412,6 +422,8 @@ def cmd_up(a: argparse.Namespace) -> int:
         if board is not None:
             board.close()
         stack.stop()
+        if run_dir is not None:
+            shutil.rmtree(run_dir, ignore_errors=True)
         for s, h in old.items():
             signal.signal(s, h)
     return code
@@ -791,8 +803,25 @@ def compose_command() -> list[str]:
 
 
 def cmd_swap(a) -> int:
-    """Stop one sensor container and start another (the tracker is in profile ``alt``)."""
+    """Stop one sensor container and start another (the tracker is in profile ``alt``).
+    Only a compose stack has containers: against a stack of ``sensorimotor up`` (or
+    none) it says so and changes nothing, rather than starting a stray project."""
     compose = compose_command()
+    try:
+        running = subprocess.run(
+            [*compose, "ps", "-q", a.old], cwd=CHECKOUT, capture_output=True, text=True
+        )
+    except FileNotFoundError:
+        print("sensorimotor swap: no docker compose here", file=sys.stderr)
+        return 2
+    if running.returncode or not running.stdout.strip():
+        print(
+            f"sensorimotor swap: no running compose container for {a.old!r} here; swap works "
+            "on a docker compose stack (under `sensorimotor up`, start the stack with "
+            f"--services naming {a.new!r} instead)",
+            file=sys.stderr,
+        )
+        return 2
     steps = [
         [*compose, "stop", a.old],
         [*compose, "--profile", "alt", "up", "-d", "--no-deps", a.new],
@@ -847,6 +876,11 @@ def build_parser() -> argparse.ArgumentParser:
         "deploy/secure/make-secrets.sh DIR writes them (with --router tls/...)",
     )
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
+    up.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        help="every service's log level (default: $SENSORIMOTOR_LOG_LEVEL, else info)",
+    )
     up.add_argument(
         "--no-restart",
         action="store_true",

@@ -242,7 +242,7 @@ def unknown_environment(classes, environ=None) -> list[str]:
     import difflib
 
     environ = os.environ if environ is None else environ
-    known = {ENV_PREFIX + "CONFIG"}
+    known = {ENV_PREFIX + "CONFIG", LOG_LEVEL}
     for cls in classes:
         known |= set(environment_names(cls))
     out = []
@@ -267,7 +267,47 @@ def service_arguments(description: str, scenes=None):
     ap.add_argument("--robot", help="robot id")
     ap.add_argument("--connect", action="append", help="router endpoint (repeatable)")
     _zenoh_config_argument(ap)
+    log_level_argument(ap)
     return ap
+
+
+#: The environment variable with every service's log level (``sensorimotor up
+#: --log-level`` sets it for the services it starts).
+LOG_LEVEL = ENV_PREFIX + "LOG_LEVEL"
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def log_level(value: str | None = None, environ=None) -> int:
+    """A log level (``logging.INFO``...) from ``value``, else ``$SENSORIMOTOR_LOG_LEVEL``,
+    else info; ValueError naming where a bad one came from."""
+    import logging
+
+    where = "--log-level"
+    if value is None:
+        where, value = LOG_LEVEL, (os.environ if environ is None else environ).get(LOG_LEVEL)
+    if value is None:
+        return logging.INFO
+    if str(value).lower() not in LOG_LEVELS:
+        raise ValueError(f"{where}: expected one of {', '.join(LOG_LEVELS)}, got {value!r}")
+    return getattr(logging, str(value).upper())
+
+
+def log_level_argument(ap) -> None:
+    """``--log-level``: sets the root logger's level as it is parsed."""
+    import argparse
+    import logging
+
+    class _Level(argparse.Action):
+        def __call__(self, parser, namespace, value, option_string=None):
+            logging.getLogger().setLevel(log_level(value))
+            setattr(namespace, self.dest, value)
+
+    ap.add_argument(
+        "--log-level",
+        action=_Level,
+        choices=LOG_LEVELS,
+        help=f"debug, info (default), warning or error (default: ${LOG_LEVEL})",
+    )
 
 
 def _zenoh_config_argument(ap) -> None:

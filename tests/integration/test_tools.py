@@ -115,3 +115,24 @@ def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
         assert "alive controller, estimator, router, sim, tracker" in frame
         assert "controller: " in frame and "estimator: " in frame and "every 0.5 s" in frame
     assert "Traceback" not in err
+
+
+def test_swap_without_a_compose_stack_says_so_and_starts_nothing():
+    """Against a stack of ``sensorimotor up`` (or none) there is no container to stop:
+    swap refuses, where it once exited 0 and started a stray compose project."""
+    from sensorimotor.cli import compose_command
+
+    compose = compose_command()
+    try:
+        before = subprocess.run([*compose, "ps", "-q"], cwd=ROOT, capture_output=True, text=True)
+    except FileNotFoundError:
+        pytest.skip("no docker compose here")
+    if before.returncode:
+        pytest.skip(f"docker compose does not answer here: {before.stderr.strip()}")
+    if before.stdout.strip():
+        pytest.skip("a compose stack of this checkout runs here")
+    out = cli(None, "swap", "camera", "tracker")
+    assert out.returncode == 2, out
+    assert "no running compose container for 'camera'" in out.stderr
+    after = subprocess.run([*compose, "ps", "-q"], cwd=ROOT, capture_output=True, text=True)
+    assert not after.stdout.strip()  # nothing was started

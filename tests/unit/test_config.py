@@ -160,3 +160,23 @@ def test_the_library_and_the_services_share_one_table_of_defaults():
             assert fusion[key].default == value, key
         if hasattr(Estimator(), key):
             assert getattr(Estimator(), key) == value, key
+
+
+def test_the_log_level_comes_from_the_flag_else_the_environment_and_is_checked():
+    import logging
+
+    from sensorimotor.config import LOG_LEVEL, log_level, service_arguments, unknown_environment
+
+    assert log_level(environ={}) == logging.INFO
+    assert log_level(environ={LOG_LEVEL: "WARNING"}) == logging.WARNING
+    assert log_level("debug", environ={LOG_LEVEL: "error"}) == logging.DEBUG
+    with pytest.raises(ValueError, match="SENSORIMOTOR_LOG_LEVEL: expected one of debug"):
+        log_level(environ={LOG_LEVEL: "loud"})
+    assert unknown_environment([], {LOG_LEVEL: "debug"}) == []  # a known variable
+    root = logging.getLogger()
+    old = root.level
+    try:
+        service_arguments("x").parse_args(["--log-level", "error"])
+        assert root.level == logging.ERROR
+    finally:
+        root.setLevel(old)

@@ -24,6 +24,7 @@ from typing import Any
 
 import zenoh
 
+from sensorimotor import config
 from sensorimotor.messages import (
     INPUT_ERRORS,
     MSGPACK,
@@ -171,10 +172,10 @@ def serve(name: str, parse: Callable, make: Callable, argv=None) -> int:
     service from ``make(settings, session)``, then ``declare()``, ``run(stop)`` until
     SIGINT/SIGTERM, and ``close()``.  Bad settings exit 2 with the reason; the service
     logs ``describe()`` when it starts and ``summary()`` when it stops."""
-    logging.basicConfig(level=logging.INFO, format=f"{name}: %(message)s")
     logger = logging.getLogger(name)
     try:
-        settings = parse(argv)
+        logging.basicConfig(level=config.log_level(), format=f"{name}: %(message)s")
+        settings = parse(argv)  # (--log-level sets the level as it is parsed)
     except ValueError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 2
