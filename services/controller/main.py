@@ -159,6 +159,7 @@ class ControllerService:
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0}
+        self._unsaved, self._saved_at = False, float("-inf")
         self._load_targets()
         self._bad = RateLimitedLog(log)
         # (seq, sim time, wall time, mode, the sim's rejected count) of the state to act on
@@ -258,9 +259,16 @@ class ControllerService:
             return
         log.info("targets kept from the last run: %s", self.servo.targets())
 
-    def _save_targets(self) -> None:
-        if not self.settings.state_file:
+    #: Seconds between writes of the state file (a flood of targets is not a flood of
+    #: fsyncs); the last one is written on the next loop after, and at close.
+    SAVE_EVERY = 0.5
+
+    def _save_targets(self, force: bool = False) -> None:
+        if not self.settings.state_file or not self._unsaved:
             return
+        if not force and time.monotonic() - self._saved_at < self.SAVE_EVERY:
+            return
+        self._unsaved, self._saved_at = False, time.monotonic()
         try:
             save_state({"targets": self.servo.targets()}, self.settings.state_file)
         except OSError as exc:
@@ -271,10 +279,13 @@ class ControllerService:
             raise ValueError(
                 f'target: missing; expected {{"target": [{", ".join(self.servo.features)}]}}'
             )
+        kept = self.servo.targets()
         y = self.servo.set_target(request["target"])
         names = self.servo.target_features
-        log.info("target %s (%s)", np.round(y, 6).tolist(), ", ".join(names))
-        self._save_targets()
+        if self.servo.targets() != kept:  # (re-sent unchanged: nothing to say or keep)
+            log.info("target %s (%s)", np.round(y, 6).tolist(), ", ".join(names))
+            self._unsaved = True
+            self._save_targets()
         return {"ok": True, "target": y.tolist(), "features": names}
 
     def on_target_put(self, sample) -> None:
@@ -367,6 +378,7 @@ class ControllerService:
                     )
                 self.maybe_act()
             self.maybe_act()
+            self._save_targets()
 
     def describe(self) -> str:
         sv = self.servo
@@ -379,6 +391,7 @@ class ControllerService:
         return f"{self.seq} commands, {self.servo.counts}"
 
     def close(self) -> None:
+        self._save_targets(force=True)
         self.ep.undeclare()
 
 
