@@ -93,14 +93,14 @@ def test_only_the_controller_may_command_the_robot(stack):
     key = stack.key("robot/command")
     before = _rejected(stack)
     for identity in ("observer", "operator", "tracker", "estimator", "sim"):
-        with stack.session(identity) as s:
+        with stack.login(identity) as s:
             for _ in range(10):
                 s.put(key, bad)
             time.sleep(0.3)
     time.sleep(0.5)
     assert _rejected(stack) == before
     # The controller's identity gets through: the same message is counted.
-    with stack.session("controller") as s:
+    with stack.login("controller") as s:
         for _ in range(5):
             s.put(key, bad)
             time.sleep(0.05)
@@ -109,7 +109,7 @@ def test_only_the_controller_may_command_the_robot(stack):
 
 def test_a_sensor_may_publish_only_its_own_features(stack):
     seen = []
-    with stack.session("observer") as watch:
+    with stack.login("observer") as watch:
         sub = watch.declare_subscriber(
             stack.key("sensors/*/features"),
             lambda s: seen.append(msgpack.unpackb(bytes(s.payload))),
@@ -118,7 +118,7 @@ def test_a_sensor_may_publish_only_its_own_features(stack):
             wait_for(lambda: any(m.get("source") == "tracker" for m in seen), 10.0, "features")
             fake = msgpack.packb({**seen[-1], "source": "evil"})
             for identity in ("camera", "observer", "controller"):
-                with stack.session(identity) as s:
+                with stack.login(identity) as s:
                     for _ in range(5):
                         s.put(stack.key("sensors/tracker/features"), fake)
             time.sleep(1.0)
@@ -128,7 +128,7 @@ def test_a_sensor_may_publish_only_its_own_features(stack):
 
 
 def test_an_observer_reads_state_and_is_refused_control_at_once(stack):
-    with stack.session("observer") as s:
+    with stack.login("observer") as s:
         replies = list(s.get(stack.key("controller/state?format=json"), timeout=5.0))
         assert replies and replies[0].ok is not None
         assert "status" in json.loads(replies[0].ok.payload.to_bytes())
@@ -148,12 +148,12 @@ def test_nobody_can_forge_a_liveliness_token(stack):
         return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
 
     assert "camera" not in alive()  # the planar scene has none
-    with stack.session("observer") as s:
+    with stack.login("observer") as s:
         token = s.liveliness().declare_token(stack.key("alive/camera"))
         time.sleep(0.5)
         assert "camera" not in alive()
         token.undeclare()
-    with stack.session("camera") as s:  # the camera's own identity may
+    with stack.login("camera") as s:  # the camera's own identity may
         token = s.liveliness().declare_token(stack.key("alive/camera"))
         wait_for(lambda: "camera" in alive(), 5.0, "the camera's token")
         token.undeclare()

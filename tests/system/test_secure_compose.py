@@ -85,7 +85,7 @@ def test_a_rogue_client_is_refused(secure):
         }
     )
     before = _rejected(secure)
-    with secure.bus.session("observer") as s:
+    with secure.bus.login("observer") as s:
         for _ in range(20):
             s.put(secure.bus.key("robot/command"), bad)
         t0 = time.monotonic()
@@ -94,7 +94,7 @@ def test_a_rogue_client_is_refused(secure):
     time.sleep(0.5)
     assert _rejected(secure) == before
     # The controller's identity gets through: the same message is counted.
-    with secure.bus.session("controller") as s:
+    with secure.bus.login("controller") as s:
         for _ in range(5):
             s.put(secure.bus.key("robot/command"), bad)
             time.sleep(0.1)

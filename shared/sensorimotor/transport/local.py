@@ -111,7 +111,7 @@ class LocalStack:
         """The secure profile's configuration file of identity ``name`` (None: plain)."""
         return None if self.secure is None else self.secure / f"{name}.json5"
 
-    def session(self, identity: str = "operator") -> zenoh.Session:
+    def login(self, identity: str = "operator") -> zenoh.Session:
         """A new client session; in the secure profile, as ``identity`` (which must be
         one: a refused login raises zenoh.ZError after the connect timeout)."""
         return zenoh.open(client_config(self.endpoint, self.identity(identity)))
@@ -122,7 +122,7 @@ class LocalStack:
         deadline = time.monotonic() + timeout
         while True:
             try:
-                self.client = self.session()
+                self.client = self.login()
                 return self.client
             except zenoh.ZError:
                 if time.monotonic() > deadline:
