@@ -178,12 +178,12 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
                     r = next(iter(s.session.get(s.key("sim/jacobian"), timeout=5.0))).ok
                     if r is None:  # busy or gone: ask again at the next state
                         continue
-                    J = decode_jacobian(r.payload.to_bytes())
+                    J, t = decode_jacobian(r.payload.to_bytes())
                     k += 1
                     pub.put(
                         encode(
                             "jacobian",
-                            t=0.0,
+                            t=t,  # (the controller dates Â by it: stale 3 periods on)
                             seq=k,
                             source="oracle",
                             method="oracle",
@@ -213,14 +213,16 @@ def steps_to_converge(scene: str, method: str, steps: int) -> dict:
         s.close()
 
 
-def decode_jacobian(raw: bytes) -> np.ndarray:
+def decode_jacobian(raw: bytes) -> tuple[np.ndarray, float]:
+    """The sim's ground truth and the sim time of the state it is for."""
     import msgpack
 
     from sensorimotor import arrays
 
     body = msgpack.unpackb(raw, raw=False)
     J = body["jacobian"]
-    return arrays.decode("jacobian", J) if arrays.is_encoded(J) else np.asarray(J, dtype=float)
+    J = arrays.decode("jacobian", J) if arrays.is_encoded(J) else np.asarray(J, dtype=float)
+    return J, float(body["t"])
 
 
 def main() -> int:
