@@ -50,7 +50,7 @@ def parse(argv=None) -> RouterSettings:
     ap.add_argument("--listen", action="append", help="endpoint to listen on (repeatable)")
     ap.add_argument("--connect", action="append", help="another router to link to (repeatable)")
     ap.add_argument("--robot", help="robot id")
-    config._zenoh_config_argument(ap)
+    config.zenoh_config_argument(ap)
     config.log_level_argument(ap)
     a = ap.parse_args(argv)
     return config.load(

@@ -400,7 +400,8 @@ def cmd_up(a: argparse.Namespace) -> int:
             flush=True,
         )
         restarts = Restarts()
-        board = _Board(a, _secure_configs(a.secure, ["operator"]) if a.secure else None)
+        operator = _secure_configs(a.secure, ["operator"])["operator"]  # [] or its flag
+        board = _Board(a, operator[-1] if operator else "")
         while not stopping.wait(0.1):
             board.serve(lambda: restarts.report(stack.procs, ["router", *wanted]))
             for name, rc in stack.poll():
@@ -435,14 +436,14 @@ class _Board:
     answered from ``up``'s loop (no work in a Zenoh callback).  Without a router that
     answers, ``up`` runs on without it, and says so."""
 
-    def __init__(self, a, secure: dict[str, list[str]] | None):
+    def __init__(self, a, config: str):
+        """``config``: the Zenoh file ``up`` logs in with ("": none, or $ZENOH_CONFIG)."""
         from sensorimotor.config import BusSettings
         from sensorimotor.keys import Keys
         from sensorimotor.transport.bus import open_session
 
         self.key = Keys(a.robot).up_state
         self.session = self.queryable = None
-        config = secure["operator"][1] if secure else ""  # (--zenoh-config, its file)
         try:
             bus = BusSettings(
                 robot=a.robot, connect=[a.router], connect_timeout=10.0, zenoh_config=config
@@ -837,15 +838,14 @@ def cmd_swap(a) -> int:
 def _bus_arguments(p) -> None:
     p.add_argument("--robot", default="robot", help="robot id")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint")
-    p.add_argument(
-        "--zenoh-config",
-        metavar="FILE",
-        help="Zenoh JSON5 config: TLS, credentials (default: $ZENOH_CONFIG), e.g. "
-        "deploy/secure/secrets/operator.json5",
-    )
+    from sensorimotor.config import zenoh_config_argument
+
+    zenoh_config_argument(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from sensorimotor.config import LOG_LEVELS
+
     ap = argparse.ArgumentParser(prog="sensorimotor", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="run the stack as local processes")
@@ -878,7 +878,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
     up.add_argument(
         "--log-level",
-        choices=("debug", "info", "warning", "error"),
+        choices=LOG_LEVELS,
         help="every service's log level (default: $SENSORIMOTOR_LOG_LEVEL, else info)",
     )
     up.add_argument(

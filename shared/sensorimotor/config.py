@@ -266,7 +266,7 @@ def service_arguments(description: str, scenes=None):
         ap.add_argument("--scene", choices=sorted(scenes))
     ap.add_argument("--robot", help="robot id")
     ap.add_argument("--connect", action="append", help="router endpoint (repeatable)")
-    _zenoh_config_argument(ap)
+    zenoh_config_argument(ap)
     log_level_argument(ap)
     return ap
 
@@ -310,11 +310,13 @@ def log_level_argument(ap) -> None:
     )
 
 
-def _zenoh_config_argument(ap) -> None:
+def zenoh_config_argument(ap) -> None:
+    """``--zenoh-config FILE``, for every service and bus command."""
     ap.add_argument(
         "--zenoh-config",
         metavar="FILE",
-        help="Zenoh JSON5 config (TLS, credentials) read first (default: $ZENOH_CONFIG)",
+        help="Zenoh JSON5 config (TLS, credentials) read first (default: $ZENOH_CONFIG), "
+        "e.g. deploy/secure/secrets/operator.json5",
     )
 
 
