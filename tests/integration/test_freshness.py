@@ -229,6 +229,31 @@ def test_the_robot_stops_within_3_periods_of_losing_the_estimator(stack):
     wait_for(lambda: _controller(stack)["status"] == "stale", 5.0, "the controller to hold")
 
 
+def _restart_controller(s, args, before=lambda: None) -> None:
+    """SIGKILL the controller, wait until its token is gone (a query in between would
+    find the old one's token and no queryable), then start it again and wait until it
+    answers."""
+    s.procs["controller"].kill()
+    s.procs["controller"].wait()
+
+    def gone():
+        replies = s.client.liveliness().get(s.key("alive/controller"), timeout=1.0)
+        return not [r for r in replies if r.ok is not None]
+
+    wait_for(gone, 10.0, "the killed controller's token to go")
+    before()
+    s.start("controller", *args)
+    s.wait_alive("controller", timeout=40)
+
+    def answers():
+        try:
+            return s.query("controller/state?format=json", timeout=2.0)[0]
+        except LookupError:
+            return False
+
+    wait_for(answers, 20.0, "the controller answering")
+
+
 def test_a_restarted_controller_keeps_its_target(tmp_path):
     """The controller keeps the targets it was given in its state file: killed and
     started again, it servoes to the one set, not to the scene's default; a state file
@@ -247,17 +272,10 @@ def test_a_restarted_controller_keeps_its_target(tmp_path):
         wanted = [default[0] - 20.0, default[1] + 10.0]
         ok, out = s.query("controller/target?format=json", json.dumps({"target": wanted}))
         assert ok, out
-        s.procs["controller"].kill()
-        s.procs["controller"].wait()
-        s.start("controller", *args)
-        s.wait_alive("controller", timeout=40)
+        _restart_controller(s, args)
         assert _controller(s)["target"] == pytest.approx(wanted)
         # An unreadable file: aside, and the default again.
-        s.procs["controller"].kill()
-        s.procs["controller"].wait()
-        state.write_bytes(b"\x93garbage")
-        s.start("controller", *args)
-        s.wait_alive("controller", timeout=40)
+        _restart_controller(s, args, before=lambda: state.write_bytes(b"\x93garbage"))
         assert _controller(s)["target"] == pytest.approx(default)
         assert [p.name for p in tmp_path.glob("controller.state.bad-*")]
     finally:
