@@ -897,9 +897,7 @@ class Servo:
             "converged_fraction": self.converged_fraction,
             "converged_relative": self.converged_relative,
             "within_tolerance": self.within_tolerance,
-            "tolerance": None
-            if not self.latest and self.tolerance is None
-            else self._tolerance_report(),
+            "tolerance": self._tolerance_report(),
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
