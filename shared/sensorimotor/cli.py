@@ -751,6 +751,17 @@ def cmd_explore(a) -> int:
                 raise SystemExit(f"sensorimotor explore: {what}: {out.get('error', out)}")
             return out
 
+        # The tour starts from the pose the robot stands at: wait for the controller's
+        # first robot state (a stack just started may not have sent it yet).
+        deadline = time.monotonic() + min(a.timeout, 30.0)
+        while True:
+            ok, st = _query(session, k.controller_state)
+            if ok and st.get("pose") is not None:
+                break
+            if time.monotonic() > deadline:
+                why = "no robot state yet (is the sim running?)" if ok else st.get("error")
+                raise SystemExit(f"sensorimotor explore: controller: {why}")
+            time.sleep(0.2)
         ask(k.estimator_control, {"op": "explore", "action": "start"}, "estimator")
         out = ask(k.controller_control, tour, "controller")
         print(f"touring {a.poses} key poses, {out['waypoints']} waypoints", flush=True)

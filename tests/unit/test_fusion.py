@@ -468,6 +468,7 @@ def test_a_feature_lost_for_long_takes_the_robot_back_to_where_all_were_seen():
     assert s.action()[1] == "holding"
     assert s.counts["recovering"] == 2
     assert s.report()["last_good_pose"] == good.tolist()
+    assert s.report()["pose"] == good.tolist()  # (where it stands now: back there)
 
 
 def test_a_sensor_that_went_is_waited_for_not_recovered_from():

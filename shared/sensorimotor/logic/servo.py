@@ -906,6 +906,7 @@ class Servo:
             if self._reported is None
             else [self.task[j] for j in self._reported],
             "tour": self.tour(),
+            "pose": None if self.x is None else self.x.tolist(),
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
             "at_bounds": dict(self.at_bounds),
             "conditioning": self.conditioning,
