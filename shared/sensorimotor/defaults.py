@@ -73,5 +73,5 @@ METHODS = {
     },
     "distributed": {"grid": 3, "rate": 0.5},
     "combined": {"grid": 3, "rate": 0.5, "instant_weight": 1.0},
-    "parametric": {"solver": "lstsq", "rate": 1.0, "window": 50},
+    "parametric": {"solver": "rls", "rate": 1.0, "window": 50},
 }

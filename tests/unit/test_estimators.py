@@ -425,7 +425,9 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
             30,
             200,  # μ: offset, p_x, p_z, r_y
             40.0,
-            -800.0,  # φ = k (z_s − p_z)
+            -800.0,
+            4.0,
+            9.6,  # φ = k (z_s − p_z + b|r_x| + a|r_y|), b = 5 mm, a = 12 mm
             0.1,
             0.9,
             0.05,
@@ -441,8 +443,8 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
     x = np.array([0.0, 0.01, 0.04, 0.05, 0.0, -0.1])
     want = np.zeros((3, 6))
     want[0, [0, 2, 4]] = pi_true[1:4]
-    want[1, 2] = -800.0
-    want[2, 3:] = pi_true[7:10]
+    want[1, 2:5] = [-800.0, 4.0, 0.0]  # sign(r_x) = 1; r_y = 0: the two sides' mean
+    want[2, 3:] = pi_true[9:12]
     np.testing.assert_allclose(est.jacobian_at(x), want, rtol=2e-3, atol=0.5)
 
 
@@ -577,11 +579,21 @@ def test_broyden_skips_tiny_motions_and_carries_them_into_the_next():
         (lambda: Distributed(np.eye(2), 2, solver="newton"), "solver: expected one of"),
         (lambda: Distributed(np.eye(2), 2, sigma=0.0), "sigma: expected a number > 0"),
         (lambda: Parametric(lambda x: np.eye(2), [1.0, 2.0]), "n: required"),
-        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(10,\)"),
+        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(12,\)"),
         (lambda: Parametric("unknown", np.ones(3)), "regressor: expected a spec naming one of"),
         (
-            lambda: Parametric(ultrasound_regressor(), np.ones(10), rate=2.0),
+            lambda: Parametric(ultrasound_regressor(), np.ones(12), rate=2.0),
             "rate: expected 0 < rate < 2",
+        ),
+        (
+            lambda: Parametric(
+                ultrasound_regressor(), np.ones(12), solver="rls", x_scale=[0.0] * 6
+            ),
+            "x_scale: expected positive ranges",
+        ),
+        (
+            lambda: AffineRegressor(2, [[0]], folded=[[2]]),
+            r"folded\[0\]: indices must lie in \[0, 2\)",
         ),
     ],
 )
@@ -822,3 +834,56 @@ def test_a_robot_standing_still_teaches_nothing_and_carries_nothing():
         assert est.counters["skipped"] == 1
         est.observe([0.1], [0.8], x=[0.2])  # δ = 0.3 from the settled 0.5: Â stays 3
         np.testing.assert_allclose(est.jacobian_at([0.2]), [[3.0]], rtol=1e-9)
+
+
+def test_rls_recovers_a_tilted_flat_probe_from_probes_its_servo_approach_cannot_tell_apart():
+    """φ = k (z_s − p_z + a|r_y|): an approach that presses in as it tilts moves p_z and
+    |r_y| in lockstep, which leaves k and a unresolved; one probe of each, out and back,
+    resolves them, and the recursive solver keeps them once the probes are behind it
+    (k to 0.1%, a to 1%, noise-free), while the approach and 300 steps at rest follow."""
+    k, z_s, a = 3000.0, 0.1, 0.012
+    reg = AffineRegressor(2, [[0]], features=["phi"], folded=[[1]])
+    est = Parametric(
+        reg,
+        [0.0, -1500.0, 0.0],
+        solver="rls",
+        seed=True,
+        x_scale=[0.027, 0.8],
+        measurement_noise=1e-6,
+    )
+
+    def see(x):
+        est.observe(np.zeros(2), np.array([k * (z_s - x[0] + a * abs(x[1]))]), x=np.asarray(x))
+
+    home = np.array([0.097, 0.0])
+    dz, dr, pressed = np.array([5e-4, 0]), np.array([0, 0.016]), np.array([-1e-3, -0.05])
+    for x in (home, home + dz, home, home + dr, home):  # probes
+        see(x)
+    for s in np.linspace(0, 1, 8):  # the approach: p_z and r_y in lockstep
+        see(home + s * pressed)
+    rng = np.random.default_rng(0)
+    for _ in range(300):  # at rest, jittering by far less than min_motion
+        see(home + pressed + rng.normal(0, 1e-6, 2))
+    kk, aa = -est.parameters[1], est.parameters[2] / -est.parameters[1]
+    assert abs(kk / k - 1) < 1e-3 and abs(aa / a - 1) < 1e-2
+
+
+def test_rls_follows_a_doubled_stiffness_after_one_probe():
+    """A changed world (k doubles) inflates φ's covariance (an inflation, counted); the
+    observation that saw it does not anchor the offset, and one probe out and back gives
+    the new k exactly (noise-free)."""
+    reg = AffineRegressor(1, [[0]], features=["phi"])
+    est = Parametric(
+        reg, [0.0, 0.0], solver="rls", seed=True, x_scale=[0.027], measurement_noise=1e-6
+    )
+    k = 3000.0
+    for x in (0.097, 0.0975, 0.097, 0.097):
+        est.observe(np.zeros(1), np.array([k * (0.1 - x)]), x=np.array([x]))
+    assert abs(-est.parameters[1] / k - 1) < 5e-3  # (P0's pull: 0.15%)
+    k = 6000.0
+    # mid-change, then settled at the same pose, then the probe
+    est.observe(np.zeros(1), np.array([4500.0 * (0.1 - 0.097)]), x=np.array([0.097]))
+    for x in (0.097, 0.0975, 0.097):
+        est.observe(np.zeros(1), np.array([k * (0.1 - x)]), x=np.array([x]))
+    assert est.state()["counters"]["inflations"] >= 1
+    assert abs(-est.parameters[1] / k - 1) < 1e-3

@@ -23,6 +23,19 @@ Two solvers reach that minimum:
   D^-½ (Σ LᵀL) D^-½, which converges for 0 < rate < 2 whatever the scaling, but slowly
   where L is ill-conditioned.
 
+- ``rls``: recursive least squares, the minimum of U over everything seen, each
+  observation weighted by its declared noise, as a Kalman filter on π (random walk
+  ``process_noise`` · P0 per observation).  Where a window forgets the probes that
+  resolved two coordinates once they slide out of it, and is left with a servo's
+  approach that moves them in lockstep (the ultrasound probe presses in as it tilts),
+  this keeps their information.  A feature whose innovation exceeds ``gate`` σ (the
+  world changed: a stiffer tissue, a moved sensor) has its block of the covariance
+  inflated by its P0 (its offset again at the next observation, since the one that saw
+  the change was mid-way through it), and is re-learned from what follows.  The filter runs on the
+  parameters centred at the last configuration seen (each offset the feature's value
+  there), where the plain affine columns (p_z ≈ 0.096 m beside the offset's 1) would
+  make P nearly singular; and a slope learns only from motion of its coordinate.
+
 A model built before any state is known (its offsets at zero) is seeded at its first
 observation: each feature's offset makes L(x)π = y there.
 """
@@ -39,7 +52,12 @@ from sensorimotor.estimation.base import Estimator, Update
 
 
 class AffineRegressor:
-    """Each feature affine in a chosen subset of x: y_i = π_i0 + Σ_{j ∈ S_i} π_ij x_j.
+    """Each feature affine in a chosen subset of x, and optionally in the magnitude of
+    others: y_i = π_i0 + Σ_{j ∈ S_i} π_ij x_j + Σ_{j ∈ F_i} π_i|j| |x_j|.
+
+    Linear in π either way, so every solver applies.  A folded input |x_j| models a
+    feature even in x_j about 0 that grows whichever way x_j goes: a flat probe's
+    corner pressing into tissue as it tilts either way (``UltrasoundScene.regressor``).
 
     Parameters
     ----------
@@ -49,35 +67,49 @@ class AffineRegressor:
         S_i for each feature i: the entries of x that feature depends on.
     features : sequence of str, optional
         Feature names.
+    folded : sequence of sequences of int, optional
+        F_i for each feature i: the entries of x it depends on through |x_j|.
 
     Attributes
     ----------
     m, n, p : int
         Features, configuration dimension, parameters.
     params : list of str
-        Parameter names, ``"<feature>.1"`` for the offset and ``"<feature>.x<j>"``.
+        Parameter names: ``"<feature>.1"`` for the offset, ``"<feature>.x<j>"`` and
+        ``"<feature>.|x<j>|"``.
     """
 
     name = "affine"
 
-    def __init__(self, n: int, inputs: Sequence[Sequence[int]], features=None):
+    def __init__(self, n: int, inputs: Sequence[Sequence[int]], features=None, folded=None):
         self.n = check.dimension("n", n)
         self.inputs = [sorted(int(j) for j in s) for s in inputs]
-        for i, s in enumerate(self.inputs):
-            if any(j < 0 or j >= self.n for j in s):
-                raise ValueError(f"inputs[{i}]: indices must lie in [0, {self.n}), got {s}")
         self.m = check.dimension("inputs", len(self.inputs))
+        self.folded = (
+            [[] for _ in self.inputs]
+            if folded is None
+            else [sorted(int(j) for j in s) for s in folded]
+        )
+        if len(self.folded) != self.m:
+            raise ValueError(
+                f"folded: expected {self.m} lists (one per feature), got {len(self.folded)}"
+            )
+        for what, sets in (("inputs", self.inputs), ("folded", self.folded)):
+            for i, s in enumerate(sets):
+                if any(j < 0 or j >= self.n for j in s):
+                    raise ValueError(f"{what}[{i}]: indices must lie in [0, {self.n}), got {s}")
         self.features = check.names(
             "features", features or [f"y{i}" for i in range(self.m)], self.m
         )
         self.params = [
             p
-            for f, s in zip(self.features, self.inputs, strict=True)
-            for p in [f"{f}.1", *(f"{f}.x{j}" for j in s)]
+            for f, s, a in zip(self.features, self.inputs, self.folded, strict=True)
+            for p in [f"{f}.1", *(f"{f}.x{j}" for j in s), *(f"{f}.|x{j}|" for j in a)]
         ]
         self.p = len(self.params)
         # Column offset of each feature's block of parameters.
-        self._start = np.cumsum([0] + [1 + len(s) for s in self.inputs])[:-1]
+        sizes = [1 + len(s) + len(a) for s, a in zip(self.inputs, self.folded, strict=True)]
+        self._start = np.cumsum([0, *sizes])[:-1]
         self._J = np.zeros((self.m, self.p, self.n))
         for i, s in enumerate(self.inputs):
             for k, j in enumerate(s):
@@ -92,24 +124,33 @@ class AffineRegressor:
         """L(x), shape (m, p)."""
         x = check.vector("x", x, self.n)
         L = np.zeros((self.m, self.p))
-        for i, s in enumerate(self.inputs):
+        for i, (s, a) in enumerate(zip(self.inputs, self.folded, strict=True)):
             c = self._start[i]
             L[i, c] = 1.0
             L[i, c + 1 : c + 1 + len(s)] = x[s]
+            L[i, c + 1 + len(s) : c + 1 + len(s) + len(a)] = np.abs(x[a])
         return L
 
     def jacobian(self, x) -> np.ndarray:
-        """∂L/∂x, shape (m, p, n) (constant: the model is affine in x)."""
-        check.vector("x", x, self.n)
-        return self._J.copy()
+        """∂L/∂x, shape (m, p, n): constant in the affine inputs, sign(x_j) in the folded
+        ones (0 at x_j = 0, the mean of the two sides)."""
+        x = check.vector("x", x, self.n)
+        J = self._J.copy()
+        for i, (s, a) in enumerate(zip(self.inputs, self.folded, strict=True)):
+            for k, j in enumerate(a):
+                J[i, self._start[i] + 1 + len(s) + k, j] = np.sign(x[j])
+        return J
 
     def spec(self) -> dict[str, Any]:
-        return {"name": self.name, "n": self.n, "inputs": self.inputs, "features": self.features}
+        out = {"name": self.name, "n": self.n, "inputs": self.inputs, "features": self.features}
+        if any(self.folded):
+            out["folded"] = self.folded
+        return out
 
 
 REGRESSORS: dict[str, Callable[..., AffineRegressor]] = {"affine": AffineRegressor}
 
-SOLVERS = ("lstsq", "gradient")
+SOLVERS = ("lstsq", "gradient", "rls")
 
 
 def regressor_from_spec(spec: dict[str, Any]) -> AffineRegressor:
@@ -149,7 +190,21 @@ class Parametric(Estimator):
     n : int, optional
         Dimension of x, when the regressor does not say.
     solver : str
-        ``lstsq`` (the minimum of U over the window) or ``gradient`` (descent on U).
+        ``lstsq`` (the minimum of U over the window), ``gradient`` (descent on U) or
+        ``rls`` (the minimum over all observations, recursively; module notes).
+    measurement_noise : float or array_like, shape (m,)
+        ``rls``: each feature's variance, where an observation does not give its own.
+    x_scale : array_like, shape (n,), optional
+        ``rls``: a typical range of each coordinate (a workspace box's widths): P0 gives
+        each slope a standard deviation of 100 feature units over that range, each
+        offset 1000.
+    process_noise : float
+        ``rls``: the random walk per observation, as a fraction of P0.
+    gate : float
+        ``rls``: innovations beyond this many σ inflate their feature's covariance.
+    min_motion : float
+        ``rls``: a slope learns from an observation only when its coordinate moved by
+        this fraction of ``x_scale`` since the last one (``_recursive``).
     seed : bool
         Whether the first observation sets the offsets, so that L(x)π = y there (for a
         ``pi0`` whose offsets were not known); needs an ``AffineRegressor``.
@@ -171,6 +226,11 @@ class Parametric(Estimator):
         solver: str = "lstsq",
         seed: bool = False,
         min_excitation: float = 1e-9,
+        measurement_noise=1.0,
+        x_scale=None,
+        process_noise: float = 1e-8,
+        gate: float = 6.0,
+        min_motion: float = 0.005,
     ):
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
@@ -215,6 +275,40 @@ class Parametric(Estimator):
         self._seeded = np.array([not self.seed])
         # y = L(x)π needs no differences: every observation, the first too, is data.
         self._y_known[:] = True
+        self.measurement_noise = check.variances("measurement_noise", measurement_noise, self.m)
+        self.x_scale = (
+            np.ones(self.n) if x_scale is None else check.vector("x_scale", x_scale, self.n)
+        )
+        if not (self.x_scale > 0).all():
+            raise ValueError(f"x_scale: expected positive ranges, got {self.x_scale.tolist()}")
+        self.process_noise = check.scalar("process_noise", process_noise)
+        self.gate = check.scalar("gate", gate, strict=True)
+        self.min_motion = check.scalar("min_motion", min_motion)
+        self._P0 = self._prior_covariance()
+        self._P = np.diag(self._P0)
+        self._x_ref = np.zeros(self.n)
+        self._x_ref_set = np.array([False])
+        self._reopen = np.zeros(self.m, dtype=bool)  # features whose offsets reopen next
+        # which parameters each feature's prediction uses (m, p): its block of π for an
+        # AffineRegressor; all of them for a plain callable (nothing says otherwise)
+        self._depends = np.ones((self.m, self.p), dtype=bool)
+        if hasattr(self.regressor, "folded"):
+            self._depends[:] = False
+            bounds = [*self.regressor.offsets, self.p]
+            for i in range(self.m):
+                self._depends[i, bounds[i] : bounds[i + 1]] = True
+
+    def _prior_covariance(self) -> np.ndarray:
+        """P0's diagonal: each offset's variance 1000², each slope's (100 / its input's
+        range)², for an affine regressor; 1000² everywhere for a plain callable."""
+        P0 = np.full(self.p, 1e6)
+        if not hasattr(self.regressor, "folded"):
+            return P0
+        for i, (S, F) in enumerate(zip(self.regressor.inputs, self.regressor.folded, strict=True)):
+            c = self.regressor.offsets[i]
+            for k, j in enumerate([*S, *F]):
+                P0[c + 1 + k] = (100.0 / self.x_scale[j]) ** 2
+        return P0
 
     def forget(self, rows=None) -> None:
         """Nothing to forget: y = L(x)π needs no differences (see ``observe``)."""
@@ -261,10 +355,101 @@ class Parametric(Estimator):
             # The offsets make L(x)π = y at the first observation: π_i0 += y_i − L_i(x)π
             self._pi[self.regressor.offsets] += y - np.asarray(self.regressor(x)) @ self._pi
             self._seeded[0] = True
+        if self.solver == "rls":
+            return self._recursive(x, y, r, noise)
         self._add(x, y)
         if self.solver == "lstsq":
             return self._solve(x, y, r)
         return self._descend(x, y, r)
+
+    def _recursive(self, x, y, r, noise) -> Update:
+        """One step of the Kalman filter on θ, π centred at x_ref (module notes)::
+
+        P ← P + q·diag(P0)                 (random walk)
+        e = y − H θ,  S = H P Hᵀ + R,      H = L(x) − (L(x_ref) − L(0))
+        e_i² > gate² S_ii:  P_ii-block += diag(P0_i-block), S again
+        K = P Hᵀ S⁻¹,  θ ← θ + K e,  P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ   (Joseph)
+        """
+        offsets = getattr(self.regressor, "offsets", None)
+        if offsets is not None and not self._x_ref_set[0]:
+            self._x_ref[:] = x
+            self._x_ref_set[0] = True
+        L = np.asarray(self.regressor(x), dtype=float)
+        e = y - L @ self._pi
+        if offsets is None:
+            H, theta = L, self._pi.copy()
+        else:
+            shift = np.asarray(self.regressor(self._x_ref)) - np.asarray(
+                self.regressor(np.zeros(self.n))
+            )
+            H, theta = L - shift, self._pi_centred(self.regressor(self._x_ref))
+        R = np.diag(self.measurement_noise if noise is None else noise)
+        P = self._P + self.process_noise * np.diag(self._P0)
+        # Slopes learn only from a coordinate that moved by min_motion of its range since
+        # the last observation.  A servo at rest jitters by its reaction to the features'
+        # noise, and a regression on that jitter is biased (closed-loop identification:
+        # the ultrasound's stiffness crept 16% up in 1200 converged steps); at rest an
+        # observation tells the offsets.
+        a = np.ones(self.p, dtype=bool)
+        if offsets is not None:
+            still = np.abs(x - self._x_ref) < self.min_motion * self.x_scale
+            a &= ~(np.abs(self.regressor.jacobian(x)).sum(axis=0)[:, still].sum(axis=1) > 0)
+        if offsets is not None and self._reopen.any():
+            # the observation that saw the change was mid-way through it (a tissue
+            # re-settling, a sensor moving): its features' values are not anchors
+            P[offsets[self._reopen], offsets[self._reopen]] += self._P0[offsets[self._reopen]]
+            self._reopen[:] = False
+        Ha, Paa = H[:, a], P[np.ix_(a, a)]
+        S = Ha @ Paa @ Ha.T + R
+        far = e**2 > self.gate**2 * np.diag(S)
+        self._reopen[:] = far
+        if far.any():
+            # the world changed under these features: their parameters are uncertain again
+            # (every parameter of theirs: the rows of L(x) that are not zero somewhere)
+            cols = np.flatnonzero(self._depends[far].any(axis=0))
+            P[cols, cols] += self._P0[cols]
+            Paa = P[np.ix_(a, a)]
+            S = Ha @ Paa @ Ha.T + R
+            self._counters.bump("inflations")
+            # and the coordinates they depend on are unexcited again: the controller
+            # probes them (Fusion.unknown_columns), which tells their slopes apart
+            for i in np.flatnonzero(far):
+                coords = [
+                    *self.regressor.inputs[i],
+                    *getattr(self.regressor, "folded", [[]] * self.m)[i],
+                ]
+                self._excitation[coords, :] = 0.0
+                self._excitation[:, coords] = 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            try:
+                K = np.linalg.solve(S, Ha @ Paa).T
+            except np.linalg.LinAlgError:
+                self._counters.bump("skipped")
+                return Update("skipped", r, innovation=e)
+            theta[a] = theta[a] + K @ e
+            IKH = np.eye(int(a.sum())) - K @ Ha
+            P[np.ix_(a, a)] = IKH @ Paa @ IKH.T + K @ R @ K.T
+            P[np.ix_(a, ~a)] = IKH @ P[np.ix_(a, ~a)]
+            P[np.ix_(~a, a)] = P[np.ix_(a, ~a)].T
+        if not (np.isfinite(theta).all() and np.isfinite(P).all()):
+            self._counters.bump("rejected")
+            return Update("rejected", r, innovation=e)
+        if offsets is None:
+            self._P = 0.5 * (P + P.T)
+            return self._accept(theta, r, e)
+        pi = self._uncentre(theta, self.regressor(self._x_ref))
+        # Centre on x for the next observation: each offset becomes the feature's value
+        # here, θ_i0' = θ_i0 + Σ_c (L_ic(x) − L_ic(x_ref)) θ_c, so P' = T P Tᵀ.  (An
+        # observation at rest then tells the value here, and the next one's motion from
+        # here the slopes: not an offset extrapolated to x_ref by stale slopes.)
+        D = L - np.asarray(self.regressor(self._x_ref), dtype=float)
+        D[:, offsets] = 0.0
+        T = np.eye(self.p)
+        T[offsets] += D
+        P = T @ P @ T.T
+        self._P = 0.5 * (P + P.T)
+        self._x_ref[:] = x
+        return self._accept(pi, r, e)
 
     def _solve(self, x, y, r) -> Update:
         """π̂ = argmin ‖Φπ − Y‖² over the window, in the directions it determines.
@@ -282,10 +467,12 @@ class Parametric(Estimator):
         e = y - L[(self._win_len[1] - 1) % self.window] @ self._pi
         if not hasattr(self.regressor, "offsets"):
             return self._solve_plain(L, self._win_y[:k], r, e)
-        xbar = self._win_x[:k].mean(axis=0)
-        shift = np.asarray(self.regressor(xbar)) - np.asarray(self.regressor(np.zeros(self.n)))
+        # centred on the window's mean row L̄ (L(x̄) for the affine inputs; a folded
+        # |x_j|'s mean is not |x̄_j|, and an uncentred column would mix with the offset's)
+        Lbar = L.mean(axis=0)
+        shift = Lbar - np.asarray(self.regressor(np.zeros(self.n)))
         Phi = (L - shift).reshape(k * self.m, self.p)
-        theta0 = self._pi_centred(xbar)
+        theta0 = self._pi_centred(Lbar)
         res = self._win_y[:k].reshape(k * self.m) - Phi @ theta0
         c = self._column_scale.copy()
         c[self.regressor.offsets] = np.sqrt(k)
@@ -299,7 +486,7 @@ class Parametric(Estimator):
             return Update("skipped", r, innovation=e)
         keep = sv >= 1.0
         dz = Vt[keep].T @ ((U[:, keep].T @ res) / sv[keep])
-        pi = self._uncentre(theta0 + dz / c, xbar)
+        pi = self._uncentre(theta0 + dz / c, Lbar)
         return self._accept(pi, r, e)
 
     def _solve_plain(self, L, Y, r, e) -> Update:
@@ -323,19 +510,20 @@ class Parametric(Estimator):
         self._counters.bump("updates")
         return Update("updated", r, innovation=e)
 
-    def _pi_centred(self, xbar: np.ndarray) -> np.ndarray:
-        """π in the window-centred model: each offset moved to y_i at x̄ (π_i0 + Σ π_ij x̄_j)."""
+    def _pi_centred(self, Lc) -> np.ndarray:
+        """π in the model centred on the regressor row ``Lc`` (L at a configuration, or
+        a window's mean): each offset becomes y_i there, π_i0 + Σ_c Lc_ic π_c."""
         theta = self._pi.copy()
-        theta[self.regressor.offsets] = np.asarray(self.regressor(xbar)) @ self._pi
+        theta[self.regressor.offsets] = np.asarray(Lc) @ self._pi
         return theta
 
-    def _uncentre(self, theta: np.ndarray, xbar: np.ndarray) -> np.ndarray:
-        """π of the plain model from θ of the centred one: π_i0 = θ_i0 − Σ θ_ij x̄_j."""
+    def _uncentre(self, theta: np.ndarray, Lc) -> np.ndarray:
+        """π of the plain model from θ of the one centred on ``Lc``: π_i0 = θ_i0 − Σ_c Lc_ic θ_c."""
         pi = theta.copy()
         off = self.regressor.offsets
         slopes = theta.copy()
         slopes[off] = 0.0
-        pi[off] = theta[off] - np.asarray(self.regressor(xbar)) @ slopes
+        pi[off] = theta[off] - np.asarray(Lc) @ slopes
         return pi
 
     def _add(self, x, y) -> None:
@@ -374,6 +562,7 @@ class Parametric(Estimator):
     _ARRAYS = (
         *Estimator._ARRAYS,
         *("_pi", "_win_L", "_win_y", "_win_x", "_win_len", "_x", "_seeded"),
+        *("_P", "_x_ref", "_x_ref_set", "_reopen"),
     )
 
     def _config(self) -> dict[str, Any]:
@@ -388,6 +577,11 @@ class Parametric(Estimator):
             "solver": self.solver,
             "seed": self.seed,
             "min_excitation": self.min_excitation,
+            "measurement_noise": self.measurement_noise.tolist(),
+            "x_scale": self.x_scale.tolist(),
+            "process_noise": self.process_noise,
+            "gate": self.gate,
+            "min_motion": self.min_motion,
             "regressor_jacobian": None if spec is not None else self.regressor_jacobian,
         }
 

@@ -84,12 +84,22 @@ def _parametric(A0, p, priors, ctx) -> Estimator:
     # The scene's structure: which coordinates each feature depends on (the ultrasound
     # model: Hooke's law for φ, ω from the rotation); else all of them.
     reg = ctx.get("regressor") or AffineRegressor(n, [range(n)] * m, features=ctx["features"])
-    # π per feature: [offset, A_i,S_i], the offset making L(x)π = y now; with no state
-    # known yet, the first observation sets the offsets (seed).
+    # π per feature: [offset, A_i,S_i, 0 for each folded |x_j| (a slope that A0 cannot
+    # give: its sign flips at 0)], the offset making L(x)π = y now; with no state known
+    # yet, the first observation sets the offsets (seed).
     unknown = ctx.get("x") is None or ctx.get("y") is None
     x = np.zeros(n) if ctx.get("x") is None else np.asarray(ctx["x"], dtype=float)
     y = A0 @ x if ctx.get("y") is None else np.asarray(ctx["y"], dtype=float)
-    pi0 = np.concatenate([[y[i] - A0[i, S] @ x[S], *A0[i, S]] for i, S in enumerate(reg.inputs)])
+    lo, hi = (np.asarray(b, dtype=float) for b in priors.box)
+    p.setdefault("x_scale", (hi - lo).tolist())  # (rls: a slope's prior over its range)
+    p.setdefault("measurement_noise", ctx["noise"].tolist())
+    folded = getattr(reg, "folded", [[] for _ in reg.inputs])
+    pi0 = np.concatenate(
+        [
+            [y[i] - A0[i, S] @ x[S], *A0[i, S], *np.zeros(len(F))]
+            for i, (S, F) in enumerate(zip(reg.inputs, folded, strict=True))
+        ]
+    )
     return Parametric(reg, pi0, seed=unknown, **p)
 
 

@@ -436,7 +436,8 @@ class Fusion:
             self._y_fresh[:] = False
             u = _motion(x, self._x_whole)
             self._x_whole = x
-            upd = est.observe(u, self._y_latest.copy(), x=x)
+            # (each row's declared noise, from its sensor's latest message)
+            upd = est.observe(u, self._y_latest.copy(), x=x, noise=self.noise.copy())
         else:
             u = _motion(x, tr.x_last)
             tr.x_last = x
@@ -474,12 +475,24 @@ class Fusion:
         A0 (from scratch, ``reset`` to ``"zeros"``; the scene's own A0 states its zeros
         as knowledge) and the estimator has seen no motion along it that the others'
         motions do not explain, by more than ``UNEXCITED_FRACTION`` of its box width.
-        The controller explores them (``logic.servo``)."""
-        if self.A0_source == "scene":
+        The controller explores them (``logic.servo``).
+
+        A structure-based model's slopes are the physical parameters it is there to
+        recover (the stiffness k = −∂φ/∂p_z), so every coordinate its structure names is
+        unknown until seen alone, whatever A0 says: A0's value is a prior there, and a
+        servo's approach moves its coordinates in lockstep (the probe presses in as it
+        tilts), which leaves their effects unresolved."""
+        structure = getattr(self.estimator, "regressor", None)
+        if self.estimator.kind == "parametric" and hasattr(structure, "inputs"):
+            blank = np.zeros(self.n, dtype=bool)
+            for cols in (*structure.inputs, *getattr(structure, "folded", [])):
+                blank[cols] = True
+        elif self.A0_source == "scene":
             return []
+        else:
+            blank = ~np.any(self.A_start != 0.0, axis=0)
         lo, hi = (np.asarray(b, dtype=float) for b in self.scene.priors.box)
         seen = np.sqrt(self.estimator.excitation())
-        blank = ~np.any(self.A_start != 0.0, axis=0)
         return [
             self.task[j]
             for j in range(self.n)

@@ -134,11 +134,24 @@ class UltrasoundScene(Scene):
           the slice, not the image: the inclusion leaves the ±3 mm slice long before
           its lateral location changes (at second order), so the structure has no such
           term, and a model built from scratch never learns one from speckle;
-        - φ, the normal force: Hooke's law, φ = k (z_s − p_z) = π₀ + π₁ p_z;
+        - φ, the normal force: Hooke's law on the depth of the probe face's lowest edge.
+          The face is flat, 2a × 2b (a along the image's lateral axis x): tilted by r_y
+          (r_x) its edge goes a|r_y| (b|r_x|) deeper than its centre p_z, whichever way
+          it tilts.  So φ = k (z_s − p_z + b|r_x| + a|r_y|) = π₀ + π₁ p_z + π₂|r_x| +
+          π₃|r_y|, linear in π, and the model gives k, z_s, a and b.  (Without the
+          tilt terms, the approach to the default target, which tilts the probe by
+          −0.05 rad as it presses in, read k·a|r_y| ≈ 1.7 N as stiffness: 4950 N/m for
+          a spring of 2818.)
         - ω, the probe's orientation to the surface: affine in the rotation (r_x, r_y, r_z).
         """
         inputs = {"mu": [0, 2, 4], "phi": [2], "omega": [3, 4, 5]}
-        return AffineRegressor(6, [inputs[f] for f in fs.names], features=list(fs.names))
+        folded = {"mu": [], "phi": [3, 4], "omega": []}
+        return AffineRegressor(
+            6,
+            [inputs[f] for f in fs.names],
+            features=list(fs.names),
+            folded=[folded[f] for f in fs.names],
+        )
 
     @classmethod
     def physical(cls, params: dict[str, float], x) -> dict[str, float]:
@@ -148,6 +161,9 @@ class UltrasoundScene(Scene):
           tissue's normal stiffness as the probe feels it (the truth is −∂φ/∂p_z);
         - ``contact_height`` (m): z_s = π₀ / k, where the probe face meets the tissue at
           rest (φ = 0);
+        - ``face_half_length``, ``face_half_width`` (m): a = π₃ / k and b = π₂ / k, the
+          probe face's half-extents along and across the image (the edge that presses
+          in as it tilts; 12 and 5 mm in the MJCF);
         - ``inclusion_offset`` (m): where the inclusion lies across the probe's image,
           from its axis, (μ̂(x) − w/2)·(m per pixel), with μ̂ the model's image location;
         - ``image_scale`` (px/m): −∂μ/∂p_x, the image's lateral scale as the probe moves
@@ -163,6 +179,9 @@ class UltrasoundScene(Scene):
             out["stiffness"] = float(k)
             if k > 0 and "phi.1" in params:
                 out["contact_height"] = float(params["phi.1"] / k)
+            for name, j in (("face_half_length", 4), ("face_half_width", 3)):
+                if k > 0 and f"phi.|x{j}|" in params:
+                    out[name] = float(params[f"phi.|x{j}|"] / k)
         if "mu.1" in params and x is not None:
             mu = params["mu.1"] + sum(params.get(f"mu.x{j}", 0.0) * x[j] for j in range(6))
             out["inclusion_offset"] = float((mu - 0.5 * cls.image.width_px) * cls.image.pixel_m)
@@ -173,12 +192,15 @@ class UltrasoundScene(Scene):
         return out
 
     def _apply_params(self) -> None:
-        # Hooke's law: the surface's spring, N/m; damped near critically for its mass.
+        # Hooke's law: the surface's spring, N/m; damped critically for its mass, so it
+        # settles in a few ms.  (At 4× critical its slow pole was 30 s⁻¹: one control
+        # period after a step the force was still 18% viscous, and the sim's one-period
+        # truth −∂φ/∂p_z read 3493 N/m for a 3000 N/m spring that settles at 2875.)
         j = self.model.joint("tissue")
         k = self.params["tissue_stiffness"]
         self.model.jnt_stiffness[j.id] = k
         mass = self.model.body_mass[self.model.body("surface").id]
-        self.model.dof_damping[j.dofadr[0]] = 2.0 * np.sqrt(k * max(mass, 0.05)) * 4.0
+        self.model.dof_damping[j.dofadr[0]] = 2.0 * np.sqrt(k * max(mass, 0.05))
 
     def _home_task(self) -> np.ndarray:
         d = self._kin

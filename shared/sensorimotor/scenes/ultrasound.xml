@@ -16,7 +16,9 @@
   <default>
     <default class="slide">
       <joint type="slide" damping="80" armature="0.5"/>
-      <position kp="200000" kv="4000"/>
+      <!-- kp/kv = 133 s⁻¹: a step is 99% done within one 50 ms control period, so the
+           one-period response the controller sees is the settled one. -->
+      <position kp="200000" kv="1500"/>
     </default>
     <default class="wrist">
       <joint type="hinge" damping="4" armature="0.02"/>
