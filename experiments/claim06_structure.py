@@ -11,9 +11,10 @@ home so that the inclusion stays in the slice).  Two unmodelled changes:
 - at step :data:`RELOCATE` the camera is turned 3° about the world's y axis without
   telling anyone: the ω it measures, through its old calibration, is off by that much.
 
-Every :data:`EVERY` steps the recovered stiffness k = −π_φ is compared with the truth,
-−∂φ/∂p_z (the sim's finite differences over one control period); after the relocation,
-the model's prediction of ω with what the camera measures.
+Every :data:`EVERY` steps, and at each change, the recovered stiffness k = −π_φ is
+compared with the truth, −∂φ/∂p_z (the sim's finite differences over one control
+period); after the relocation, the model's prediction of ω with what the camera
+measures.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ def one(seed: int, stiffen: int, relocate: int, end: int) -> dict:
                 L.sensor("camera").relocate({"rotate": [0.0, TILT, 0.0], "announce": False})
             # a random step, pulled back towards home by a tenth of the way
             u = step * rng.uniform(-1, 1, 6) - 0.1 * (sc.x_target - home)
-            check = t % EVERY == EVERY - 1
+            # (and at each change: what the model predicted when it first showed)
+            check = t % EVERY == EVERY - 1 or t in (stiffen, relocate)
             if check:  # the model's prediction here, before it learns from this step
                 y_hat = f.estimator.predict(sc.x_target) * f.fscale
             y = explore_step(L, np.clip(u, lo - sc.x_target, hi - sc.x_target))
@@ -99,7 +101,7 @@ def run(ctx: Context) -> Result:
     om = [np.array(x["omega_err"]) for x in runs]
     after = at > r
     om_before = spread([np.median(np.abs(v[during][-10:])) for v in om])
-    om_jump = spread([np.abs(v[after][:3]).mean() for v in om])
+    om_jump = spread([np.abs(v[after][0]) for v in om])
     om_end = spread([np.median(np.abs(v[after][-10:])) for v in om])
     truth_k = spread([x["k_true"][np.flatnonzero(before)[-1]] for x in runs])
 
@@ -181,11 +183,9 @@ def run(ctx: Context) -> Result:
     why = ""
     if not criteria[0][1] or not (criteria[1][1]):
         why = (
-            "Hooke's slope is fitted from φ over the window's p_z: the force noise "
+            "Hooke's slope is fitted from φ over the presses' p_z: the force noise "
             f"({UltrasoundScene.sensors['force']().noise[0]:g} N) over presses of a "
-            "millimetre, and the tissue's own dynamics within "
-            "one control period (the truth here is the one-period response), bias it; "
-            "a two-tap model of the tissue's response would remove the second (not built)."
+            "millimetre bounds it."
         )
     return Result(
         NUMBER,
@@ -193,8 +193,8 @@ def run(ctx: Context) -> Result:
         CLAIM,
         scene="ultrasound probe (n = 6, m = 3: μ, φ, ω), MuJoCo, three sensors",
         method=(
-            f"parametric model from Â = 0 (library defaults: least squares over a window "
-            f"of 50), random exploration about home; tissue ×2 at step {s}, camera turned "
+            f"parametric model from Â = 0 (library defaults: recursive least squares, "
+            f"inflated on a 6σ innovation), random exploration about home; tissue ×2 at step {s}, camera turned "
             f"3° unannounced at step {r}, {e} steps; {len(runs)} report seeds; nothing tuned; "
             "the inclusion's location and the image scale are recovered in claim 9"
         ),
