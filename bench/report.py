@@ -59,6 +59,11 @@ BENCHMARKS = {
         "the secure profile's cost (TLS, mTLS, passwords, ACL) on the lockstep cycle rate, "
         "as a ratio against plain TCP in the same run",
     ),
+    "stiffness": (
+        "python bench/stiffness.py",
+        "the ultrasound's tissue stiffness from the structure-based model over Zenoh, "
+        "against the sim's truth, at nominal and doubled",
+    ),
     "flood": (
         "python bench/flood.py",
         "every service's memory under a 20 s flood of every key and queryable, and the "

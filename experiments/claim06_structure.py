@@ -194,8 +194,9 @@ def run(ctx: Context) -> Result:
         scene="ultrasound probe (n = 6, m = 3: μ, φ, ω), MuJoCo, three sensors",
         method=(
             f"parametric model from Â = 0 (library defaults: recursive least squares, "
-            f"inflated on a 6σ innovation), random exploration about home; tissue ×2 at step {s}, camera turned "
-            f"3° unannounced at step {r}, {e} steps; {len(runs)} report seeds; nothing tuned; "
+            f"inflated on a 6σ innovation), random exploration about home; tissue ×2 at "
+            f"step {s}, camera turned 3° unannounced at step {r}, {e} steps; "
+            f"{len(runs)} report seeds; nothing tuned; "
             "the inclusion's location and the image scale are recovered in claim 9"
         ),
         criteria=criteria,

@@ -42,7 +42,7 @@ CONTROLLER = {
     "recover_after": 10,  # robot states with a feature lost before going back
     "probe_after": 10,  # actions pinned at a bound without progress before a probe
     "probe_fraction": 0.05,  # the probe's step, a fraction of the box width
-    "explore_fraction": 0.02,  # an unknown column's probe, a fraction of the box width
+    "explore_fraction": 0.04,  # an unknown column's probe, a fraction of the box width
     "explore_tries": 3,  # probes of one column (doubling) before it counts as zero
     "explore_wait": 10,  # actions between rounds of probes, for the estimate to catch up
     "lockstep_wait": 0.5,  # s to wait for features of the latest state (lockstep)

@@ -134,18 +134,24 @@ def test_a_reset_to_zeros_in_a_running_stack_explores_then_reaches_a_new_target(
         np.testing.assert_allclose(st["target"], home)
 
 
-def wait_for_features(stack: LocalStack, timeout: float = 60.0) -> list[float]:
-    """The features the controller first sees (the robot at home)."""
+def controller_state_when(stack: LocalStack, holds, timeout: float, what: str) -> dict:
+    """The first ``controller/state`` for which ``holds(state)``, polled every 0.1 s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
             ok, st = stack.query("controller/state?format=json", timeout=3.0)
         except NoReply:
             ok = False
-        if ok and st["features"] is not None:
-            return st["features"]
+        if ok and holds(st):
+            return st
         time.sleep(0.1)
-    raise AssertionError(f"no features in {timeout} s")
+    raise AssertionError(f"{what} not in {timeout} s")
+
+
+def wait_for_features(stack: LocalStack, timeout: float = 60.0) -> list[float]:
+    """The features the controller first sees (the robot at home)."""
+    st = controller_state_when(stack, lambda st: st["features"] is not None, timeout, "features")
+    return st["features"]
 
 
 def test_sensorimotor_explore_tours_the_beam_and_places_the_distributed_units(request):

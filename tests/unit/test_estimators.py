@@ -429,11 +429,9 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
             4.0,
             9.6,  # φ = k (z_s − p_z + b|r_x| + a|r_y|), b = 5 mm, a = 12 mm
             0.1,
-            0.9,
-            0.05,
-            0.0,
+            0.9,  # ω: offset, r_y
         ]
-    )  # ω
+    )
     est = Parametric(reg, np.zeros(reg.p), window=80, iterations=20)
     rng = np.random.default_rng(10)
     for _ in range(400):
@@ -444,7 +442,7 @@ def test_parametric_recovers_the_ultrasound_parameters_despite_bad_scaling():
     want = np.zeros((3, 6))
     want[0, [0, 2, 4]] = pi_true[1:4]
     want[1, 2:5] = [-800.0, 4.0, 0.0]  # sign(r_x) = 1; r_y = 0: the two sides' mean
-    want[2, 3:] = pi_true[9:12]
+    want[2, 4] = pi_true[9]
     np.testing.assert_allclose(est.jacobian_at(x), want, rtol=2e-3, atol=0.5)
 
 
@@ -579,15 +577,15 @@ def test_broyden_skips_tiny_motions_and_carries_them_into_the_next():
         (lambda: Distributed(np.eye(2), 2, solver="newton"), "solver: expected one of"),
         (lambda: Distributed(np.eye(2), 2, sigma=0.0), "sigma: expected a number > 0"),
         (lambda: Parametric(lambda x: np.eye(2), [1.0, 2.0]), "n: required"),
-        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(12,\)"),
+        (lambda: Parametric(ultrasound_regressor(), np.ones(3)), r"pi0: expected shape \(10,\)"),
         (lambda: Parametric("unknown", np.ones(3)), "regressor: expected a spec naming one of"),
         (
-            lambda: Parametric(ultrasound_regressor(), np.ones(12), rate=2.0),
+            lambda: Parametric(ultrasound_regressor(), np.ones(10), rate=2.0),
             "rate: expected 0 < rate < 2",
         ),
         (
             lambda: Parametric(
-                ultrasound_regressor(), np.ones(12), solver="rls", x_scale=[0.0] * 6
+                ultrasound_regressor(), np.ones(10), solver="rls", x_scale=[0.0] * 6
             ),
             "x_scale: expected positive ranges",
         ),
@@ -730,16 +728,26 @@ def test_the_lstsq_solver_reaches_the_minimum_of_u_over_its_window():
     np.testing.assert_allclose(est.parameters, want, rtol=1e-8, atol=1e-10)
 
 
-def test_a_plain_hooke_model_is_exact_after_fifty_noise_free_samples():
+@pytest.mark.parametrize(
+    "solver, kwargs, tol",
+    [
+        ("lstsq", {"min_excitation": 1e-4}, 1e-6),
+        # (no random walk: the recursive minimum over all 50; P0's pull is what is left)
+        ("rls", {"measurement_noise": 1e-8, "process_noise": 0.0, "x_scale": [0.027]}, 1e-3),
+        ("rls", {"measurement_noise": 1e-8, "process_noise": 0.0}, 1e-3),
+    ],
+    ids=["lstsq", "rls", "rls-no-scale"],
+)
+def test_a_plain_hooke_model_is_exact_after_fifty_noise_free_samples(solver, kwargs, tol):
     """φ = k (z_s − z) on z ∈ [0.09, 0.098] m: the condition number of [1, z] is near
     6e4; the minimum recovers k and z_s to far better than 1% (descent was 42% off)."""
     k, z_s = 3000.0, 0.1
     reg = AffineRegressor(1, [[0]], features=["phi"])
-    est = Parametric(reg, np.array([0.0, -1000.0]), window=50, min_excitation=1e-4)
+    est = Parametric(reg, np.array([0.0, -1000.0]), window=50, solver=solver, **kwargs)
     for z in np.linspace(0.09, 0.098, 50):
         est.observe(np.zeros(1), [k * (z_s - z)], x=[z])
     offset, slope = est.parameters
-    assert abs(-slope - k) / k < 1e-6 and abs(offset / -slope - z_s) < 1e-9
+    assert abs(-slope - k) / k < tol and abs(offset / -slope - z_s) < tol * 1e-3
 
 
 def test_a_direction_the_window_does_not_excite_keeps_its_value():

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from sensorimotor import defaults
 from sensorimotor.control import motor_action
 from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.logic.servo import Servo
@@ -259,6 +260,10 @@ def reading(sensor, t, state_seq, names, y, reason=None):
     """A features record as the servo takes it (σ and calibration do not matter to it)."""
     y = None if y is None else np.asarray(y, dtype=float)
     return Features(sensor, t, state_seq, list(names), y, np.zeros(len(names)), "", reason)
+
+
+#: The controller's probe of an unknown column, a fraction of its box width.
+EF = defaults.CONTROLLER["explore_fraction"]
 
 
 def servo(**kw):
@@ -673,7 +678,7 @@ def test_from_a_zero_jacobian_the_servo_probes_each_column_inwards_once():
     assert [j for j, _ in probes] == [0, 1, 2, 3]
     widths = hi - lo
     np.testing.assert_allclose(
-        [v for _, v in probes], [-0.02 * w if j == 0 else 0.02 * w for j, w in enumerate(widths)]
+        [v for _, v in probes], [-EF * w if j == 0 else EF * w for j, w in enumerate(widths)]
     )
     assert s.counts["explorations"] == 8  # 4 probes, and back from each
     assert st == "converging"
@@ -705,7 +710,7 @@ def test_a_full_rank_estimate_is_not_explored_and_a_dead_column_gives_up():
             px.append(u[0])
         elif j is not None:
             A[:, j] = [1.0 + j, 3.0 - j]
-    assert px == [0.02, 0.04] and s.report()["explored"]["px"] == 2
+    assert px == [EF, 2 * EF] and s.report()["explored"]["px"] == 2
     assert st == "converging"
 
 
@@ -760,11 +765,11 @@ def test_a_full_rank_estimate_with_columns_the_estimator_calls_unknown_is_explor
     s.on_jacobian(names, task, A, unknown=["pz"])
     u, st = s.action()
     assert st == "exploring" and "probing pz" in s.reason
-    np.testing.assert_allclose(u, [0.0, 0.0, -0.02 * 1.0, 0.0])  # inwards from the upper
+    np.testing.assert_allclose(u, [0.0, 0.0, -EF * 1.0, 0.0])  # inwards from the upper
     assert s.report()["unknown_columns"] == ["pz"]
     u, st = s.action()
     assert st == "exploring" and s.reason == "back from the probe"
-    np.testing.assert_allclose(u, [0.0, 0.0, 0.02, 0.0])
+    np.testing.assert_allclose(u, [0.0, 0.0, EF, 0.0])
     A[0][2], A[1][2] = -10.0, 2.0
     s.on_jacobian(names, task, A, unknown=[])  # the estimator has seen it, and learned
     assert s.action()[1] == "converging"

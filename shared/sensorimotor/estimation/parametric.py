@@ -24,8 +24,10 @@ Two solvers reach that minimum:
   where L is ill-conditioned.
 
 - ``rls``: recursive least squares, the minimum of U over everything seen, each
-  observation weighted by its declared noise, as a Kalman filter on π (random walk
-  ``process_noise`` · P0 per observation).  Where a window forgets the probes that
+  observation weighted by its declared noise, as a Kalman filter on π with a random
+  walk of ``process_noise`` · P0 per observation (exactly the minimum with none; with
+  an offset's wide P0 the default lets offsets follow slow drifts within a few
+  observations, and the slopes learn from motion).  Where a window forgets the probes that
   resolved two coordinates once they slide out of it, and is left with a servo's
   approach that moves them in lockstep (the ultrasound probe presses in as it tilts),
   this keeps their information.  A feature whose innovation exceeds ``gate`` σ (the
@@ -197,7 +199,9 @@ class Parametric(Estimator):
     x_scale : array_like, shape (n,), optional
         ``rls``: a typical range of each coordinate (a workspace box's widths): P0 gives
         each slope a standard deviation of 100 feature units over that range, each
-        offset 1000.
+        offset 1000, and ``min_motion`` is a fraction of it.  Without it every slope's
+        is 1000 too and every observation teaches every slope (no motion is "at rest"
+        with no scale to say so).
     process_noise : float
         ``rls``: the random walk per observation, as a fraction of P0.
     gate : float
@@ -276,10 +280,8 @@ class Parametric(Estimator):
         # y = L(x)π needs no differences: every observation, the first too, is data.
         self._y_known[:] = True
         self.measurement_noise = check.variances("measurement_noise", measurement_noise, self.m)
-        self.x_scale = (
-            np.ones(self.n) if x_scale is None else check.vector("x_scale", x_scale, self.n)
-        )
-        if not (self.x_scale > 0).all():
+        self.x_scale = None if x_scale is None else check.vector("x_scale", x_scale, self.n)
+        if self.x_scale is not None and not (self.x_scale > 0).all():
             raise ValueError(f"x_scale: expected positive ranges, got {self.x_scale.tolist()}")
         self.process_noise = check.scalar("process_noise", process_noise)
         self.gate = check.scalar("gate", gate, strict=True)
@@ -307,7 +309,7 @@ class Parametric(Estimator):
         for i, (S, F) in enumerate(zip(self.regressor.inputs, self.regressor.folded, strict=True)):
             c = self.regressor.offsets[i]
             for k, j in enumerate([*S, *F]):
-                P0[c + 1 + k] = (100.0 / self.x_scale[j]) ** 2
+                P0[c + 1 + k] = 1e6 if self.x_scale is None else (100.0 / self.x_scale[j]) ** 2
         return P0
 
     def forget(self, rows=None) -> None:
@@ -391,7 +393,7 @@ class Parametric(Estimator):
         # the ultrasound's stiffness crept 16% up in 1200 converged steps); at rest an
         # observation tells the offsets.
         a = np.ones(self.p, dtype=bool)
-        if offsets is not None:
+        if offsets is not None and self.x_scale is not None:
             still = np.abs(x - self._x_ref) < self.min_motion * self.x_scale
             a &= ~(np.abs(self.regressor.jacobian(x)).sum(axis=0)[:, still].sum(axis=1) > 0)
         if offsets is not None and self._reopen.any():
@@ -578,7 +580,7 @@ class Parametric(Estimator):
             "seed": self.seed,
             "min_excitation": self.min_excitation,
             "measurement_noise": self.measurement_noise.tolist(),
-            "x_scale": self.x_scale.tolist(),
+            "x_scale": None if self.x_scale is None else self.x_scale.tolist(),
             "process_noise": self.process_noise,
             "gate": self.gate,
             "min_motion": self.min_motion,

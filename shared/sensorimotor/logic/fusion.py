@@ -50,7 +50,7 @@ from sensorimotor.scenes import FeatureSet, scene_class
 #: Method names the service takes (see :mod:`sensorimotor.estimation.registry`).
 METHODS = tuple(estimation.METHODS)
 #: A column of Â is unknown while the motion seen along its coordinate is below this
-#: fraction of the coordinate's box width (a quarter of the controller's first probe).
+#: fraction of the coordinate's box width (an eighth of the controller's first probe).
 UNEXCITED_FRACTION = 0.005
 
 

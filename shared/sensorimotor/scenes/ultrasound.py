@@ -142,9 +142,14 @@ class UltrasoundScene(Scene):
           tilt terms, the approach to the default target, which tilts the probe by
           −0.05 rad as it presses in, read k·a|r_y| ≈ 1.7 N as stiffness: 4950 N/m for
           a spring of 2818.)
-        - ω, the probe's orientation to the surface: affine in the rotation (r_x, r_y, r_z).
+        - ω, the probe's tilt from the surface normal in its image plane: affine in the
+          rotation about the image plane's normal, r_y.  A tilt out of the plane (r_x)
+          moves the slice, and a turn about the normal (r_z) leaves the tilt as it is,
+          so neither is in the structure: learned from a probe, the camera's noise gave
+          each a slope of ±0.2, and the law then turned r_x until the inclusion left
+          the slice.
         """
-        inputs = {"mu": [0, 2, 4], "phi": [2], "omega": [3, 4, 5]}
+        inputs = {"mu": [0, 2, 4], "phi": [2], "omega": [4]}
         folded = {"mu": [], "phi": [3, 4], "omega": []}
         return AffineRegressor(
             6,
