@@ -1,7 +1,8 @@
 """Every feature set over the stack, started with ``sensorimotor up``: the planar arm's
-square case (m = n = 2) and overdetermined case (m = 4 > n = 2), and the beam camera's
-backbone samples (m = 8 > n = 4).  The estimator takes the features each sensor
-announces; the controller follows the estimator's rows."""
+square case (m = n = 2) and overdetermined case (m = 4 > n = 2), the beam camera's
+backbone samples (m = 8 > n = 4), and the ultrasound probe's 3-D orientation from the
+phantom's point cloud (μ, φ, ω_x, ω_y, ω_z: m = 5 < n = 6).  The estimator takes the
+features each sensor announces; the controller follows the estimator's rows."""
 
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ from sensorimotor.scenes import scene_class
 from sensorimotor.transport.local import LocalStack, NoReply
 
 pytestmark = pytest.mark.integration
+
+#: The ultrasound with the camera's 3-D orientation (m = 5).
+ORIENTATION = ["--scene", "ultrasound", "--option", "camera.output=orientation"]
 
 
 @contextlib.contextmanager
@@ -85,8 +89,16 @@ def _converged(stack: LocalStack, features: list[str], timeout: float):
         (["--scene", "planar", "--method", "broyden"], 0),
         (["--scene", "planar", "--option", "tracker.points=2"], 1),
         (["--scene", "beam", "--option", "camera.output=samples"], 1),
+        (ORIENTATION, 1),
+        ([*ORIENTATION, "--method", "parametric"], 1),
     ],
-    ids=["planar-square", "planar-overdetermined", "beam-samples"],
+    ids=[
+        "planar-square",
+        "planar-overdetermined",
+        "beam-samples",
+        "ultrasound-orientation",
+        "ultrasound-orientation-parametric",
+    ],
 )
 def test_up_converges_on_every_feature_set(request, args, index):
     scene = scene_class(args[1])

@@ -83,12 +83,15 @@ def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
         ("beam", ["camera"], "broyden", 4),
         ("planar", [("tracker", SensorSpec(), {"points": 1})], "kalman", 2),
         ("planar", [("tracker", SensorSpec(), {"points": 2})], "kalman", 2),
-        ("ultrasound", ["camera", "force", "ultrasound"], "parametric", 6),
+        # (the structure names 4 coordinates: p_x, p_z, r_x, r_y; p_y and r_z move no
+        # feature it models, and their columns stay zero, which is what they are)
+        ("ultrasound", ["camera", "force", "ultrasound"], "parametric", 4),
     ],
     ids=["beam-kalman", "beam-broyden", "planar-square", "planar-overdetermined", "ultrasound"],
 )
 def test_from_scratch_the_robot_explores_then_reaches_its_target(scene, sensors, method, n):
-    """A0 = 0: n orthogonal probes and back, then the law; no column of the true
+    """A0 = 0: n orthogonal probes and back (the structure's coordinates, for the
+    structure-based model), then the law; no column of the true
     Jacobian above 5% of its largest entry is left at zero.  The ultrasound probe needs
     the paper's structure-based model: a global estimate learns speckle as ∂μ/∂p_y from
     the 2 mm elevation probe, and the law then takes the inclusion out of the slice."""

@@ -323,3 +323,48 @@ def test_a_perturbation_is_bounded_and_an_unstable_step_restarts_cleanly(tmp_pat
     assert beam.time == 0.0 and beam._perturbation is None
     np.testing.assert_allclose(beam.x_target, BeamScene().x_target, atol=1e-9)  # home
     assert beam.step() is True and np.isfinite(beam.data.qpos).all()
+
+
+def _phantom_cloud(R, rng, flip=False):
+    """A plane of surface points and a fiducial (a bar and, at its +x end, a block) 3 mm
+    proud, in the phantom's frame, then rotated by R (columns: the frame's axes)."""
+
+    def grid(x0, x1, y0, y1, z, step=2e-3):  # (a regular grid: symmetric about the axis)
+        X, Y = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+        return np.c_[X.ravel(), Y.ravel(), np.full(X.size, z)]
+
+    surface = np.c_[rng.uniform(-0.1, 0.1, (2000, 2)), np.zeros(2000)]
+    P = np.vstack(
+        [surface, grid(-0.1, -0.02, -0.004, 0.004, 3e-3), grid(0, 0.012, -0.004, 0.004, 3e-3)]
+    )
+    if flip:  # the block at the other end: the frame's x is the other way
+        P[:, 0] = -P[:, 0]
+    return P @ R.T
+
+
+def test_the_phantoms_frame_comes_from_its_plane_and_fiducial():
+    from sensorimotor.perception.probe import body_frame
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        R = rotmat(rng.uniform(-0.4, 0.4, 3))
+        np.testing.assert_allclose(body_frame(_phantom_cloud(R, rng)), R, atol=1e-9)
+    R = rotmat([0.1, -0.2, 0.3])
+    flipped = body_frame(_phantom_cloud(R, rng, flip=True))
+    np.testing.assert_allclose(flipped, R @ np.diag([-1.0, -1.0, 1.0]), atol=1e-9)
+    with pytest.raises(NoMeasurement, match="fiducial: 0 points above the surface"):
+        body_frame(np.c_[rng.uniform(-0.1, 0.1, (500, 2)), np.zeros(500)])
+
+
+def test_the_relative_orientation_is_the_probes_rotation_in_the_phantoms_frame():
+    """ω = rotvec(R_bᵀ R_p R_refᵀ): zero at home; a probe turned by r (world frame) in a
+    phantom turned by R_b reads R_bᵀ r, exactly."""
+    from sensorimotor.perception.probe import relative_orientation
+
+    R_home = rotmat([np.pi, 0.0, 0.0])  # looking down
+    R_b = rotmat([0.05, -0.1, 0.2])
+    R_ref = R_b.T @ R_home
+    np.testing.assert_allclose(relative_orientation(R_home, R_b, R_ref), 0.0, atol=1e-12)
+    r = np.array([0.03, -0.02, 0.01])
+    omega = relative_orientation(rotmat(R_b @ r) @ R_home, R_b, R_ref)
+    np.testing.assert_allclose(omega, r, atol=1e-12)

@@ -64,23 +64,44 @@ def test_camera_beam_features_match_true_geometry_over_a_sweep(beam_camera):
     assert np.ptp(kappas) > 5.0, "the sweep should span a range of curvatures"
 
 
-def test_camera_ultrasound_orientation_matches_true_geometry_over_probe_poses():
+def _probe_poses(cam, seed: int, turn: float, poses: int = 6):
+    """The ultrasound scene at ``poses`` probe rotations (each coordinate commanded up to
+    4·``turn`` from home) and the camera's valid reading there."""
     sc = make_scene("ultrasound")
-    cam = make_sensor("camera", "ultrasound", SensorSpec(noise=[0.0]))
     try:
-        rng = np.random.default_rng(1)
-        for i in range(6):
+        rng = np.random.default_rng(seed)
+        for i in range(poses):
             sc.reset()
             u = np.zeros(6)
-            u[3:] = rng.uniform(-0.03, 0.03, 3)
+            u[3:] = rng.uniform(-turn, turn, 3)
             for _ in range(4):
                 sc.command(u)
                 sc.step()
             r = cam.sample(world_of(sc, seq=i + 1))
             assert r.valid, r.reason
-            assert r.y[0] == pytest.approx(sc.features()[2], abs=1e-3)
+            yield sc, r
     finally:
         cam.close()
+
+
+def test_camera_ultrasound_orientation_matches_true_geometry_over_probe_poses():
+    cam = make_sensor("camera", "ultrasound", SensorSpec(noise=[0.0]))
+    for sc, r in _probe_poses(cam, seed=1, turn=0.03):
+        assert r.y[0] == pytest.approx(sc.features()[2], abs=1e-3)
+
+
+def test_camera_ultrasound_3d_orientation_matches_true_geometry_over_probe_poses():
+    """``output="orientation"``: the phantom's plane and fiducial give its whole frame;
+    (ω_x, ω_y, ω_z) against the truth, probe rotations commanded up to 0.1 rad about
+    every axis: within 1 mrad for the plane's two angles, 6 mrad for the fiducial's (a
+    line 8 cm long at 2 mm pixels)."""
+    cam = make_sensor("camera", "ultrasound", SensorSpec(noise=[0.0]), output="orientation")
+    assert list(cam.feature_names) == ["omega_x", "omega_y", "omega_z"]
+    for sc, r in _probe_poses(cam, seed=2, turn=0.025):
+        truth = sc.orientation()
+        assert np.abs(truth).max() > 0.02  # (a real rotation: the wrist lags its command)
+        np.testing.assert_allclose(r.y[:2], truth[:2], atol=1e-3)
+        assert abs(r.y[2] - truth[2]) < 6e-3, (r.y, truth)
 
 
 def test_tracker_is_exact_without_noise_and_shares_the_cameras_names(beam_camera):

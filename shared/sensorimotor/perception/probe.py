@@ -104,3 +104,49 @@ def surface_normal(points) -> np.ndarray:
         raise NoMeasurement("surface: points are collinear")
     n = Vt[-1]
     return n if n[2] >= 0 else -n
+
+
+def body_frame(points, inlier_m: float = 1.5e-3, rise_m: float = 1.5e-3) -> np.ndarray:
+    """The phantom's frame from its point cloud (k, 3): columns x, y, z of a rotation.
+
+    z is the outward normal of the surface's plane (:func:`depth.fit_plane`, oriented
+    towards the camera); the fiducial is every point more than ``rise_m`` above that
+    plane, a bar and a block on one line: x is that line's direction in the plane (its
+    principal axis), signed from the fiducial's centroid towards the middle of its
+    extent (the block's side: the bar holds most of the points); y = z × x.
+
+    Raises
+    ------
+    NoMeasurement
+        Too few surface or fiducial points, or a fiducial with no extent.
+    """
+    from sensorimotor.perception.depth import fit_plane
+
+    P = np.asarray(points, dtype=float)
+    n = fit_plane(P, inlier_m=inlier_m)
+    h = P @ n
+    h = h - np.median(h)  # heights above the surface (most points are on it)
+    F = P[h > rise_m]
+    if F.shape[0] < 20:
+        raise NoMeasurement(f"fiducial: {F.shape[0]} points above the surface, need 20")
+    Q = F - np.outer(F @ n, n)  # onto the plane
+    Q = Q - Q.mean(axis=0)
+    _, s, Vt = np.linalg.svd(Q, full_matrices=False)
+    if s[0] <= 1e-9:
+        raise NoMeasurement("fiducial: no extent")
+    a = Vt[0] - (Vt[0] @ n) * n
+    a /= np.linalg.norm(a)
+    t = Q @ a
+    if 0.5 * (t.min() + t.max()) < 0.0:  # the middle of the extent lies on the block's side
+        a = -a
+    return np.column_stack([a, np.cross(n, a), n])
+
+
+def relative_orientation(R_probe, R_body, R_ref) -> np.ndarray:
+    """ω = rotvec(R_bodyᵀ R_probe R_refᵀ), shape (3,): the probe's orientation in the
+    body's frame, from ``R_ref``, the same at the scene's home (so ω ≈ 0 there and, for
+    a body aligned with the world, ω ≈ the probe's rotation vector from home)."""
+    from sensorimotor.maths import rotvec
+
+    M = np.asarray(R_body, float).T @ np.asarray(R_probe, float) @ np.asarray(R_ref, float).T
+    return np.asarray(rotvec(M), dtype=float)

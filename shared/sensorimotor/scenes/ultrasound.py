@@ -34,6 +34,24 @@ FEATURES = FeatureSet(
     target=(168.0, 12.0, -0.05),
 )
 
+#: The probe's 3-D orientation in the phantom's frame (the camera's
+#: ``output="orientation"``): m = 5.  At home ω ≈ 0 and ∂ω/∂r ≈ I (the phantom is
+#: aligned with the world).
+ORIENTATION_NAMES = ("omega_x", "omega_y", "omega_z")
+ORIENTATION = FeatureSet(
+    names=("mu", "phi", *ORIENTATION_NAMES),
+    units=("px", "N", "rad", "rad", "rad"),
+    scale=(10.0, 2.0, 0.05, 0.05, 0.05),
+    A0=(
+        (-2000.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, -1500.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0, 0.5, 0.0, 0.0),
+        (0.0, 0.0, 0.0, 0.0, 0.5, 0.0),
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.5),
+    ),
+    target=(168.0, 12.0, 0.0, -0.05, 0.03),
+)
+
 PRIORS = EstimatorPriors(
     P0=(1e6, 1e6, 1e6, 1e3, 1e3, 1e3),
     Q=(1e3, 1e3, 1e3, 1.0, 1.0, 1.0),
@@ -43,9 +61,25 @@ PRIORS = EstimatorPriors(
 
 
 # ------------------------------------------------------------------ sensors
-def camera_setup() -> SensorSetup:
+def camera_setup(output: str = "tilt") -> SensorSetup:
     """The depth camera: the tissue's surface plane, then the probe's tilt ω from it, the
-    normal reaching the world through the camera's believed extrinsics."""
+    normal reaching the world through the camera's believed extrinsics; or, with
+    ``output="orientation"``, the phantom's whole frame (its plane and its fiducial,
+    :func:`~sensorimotor.perception.probe.body_frame`) and the probe's 3-D orientation
+    in it, (ω_x, ω_y, ω_z)."""
+    if output not in ("tilt", "orientation"):
+        raise ValueError(f"camera.output: expected tilt or orientation, got {output!r}")
+    if output == "orientation":
+
+        def measure3(cam) -> np.ndarray:
+            R_cal, _ = cam.frame(believed=True)
+            R_body = R_cal @ probe_features.body_frame(cam.cloud())
+            R_probe, _ = cam.scene.probe_frame()
+            return probe_features.relative_orientation(R_probe, R_body, cam.scene.R_ref)
+
+        return SensorSetup(
+            "orientation", ORIENTATION_NAMES, ("rad",) * 3, (0.002, 0.002, 0.004), measure3
+        )
 
     def measure(cam) -> np.ndarray:
         n_cam = depthcam.fit_plane(cam.cloud())
@@ -113,7 +147,7 @@ class UltrasoundScene(Scene):
     fd_step = (1e-4, 1e-4, 5e-5, 5e-4, 5e-4, 5e-4)
     PARAMS: ClassVar[dict[str, float]] = {"tissue_stiffness": 3000.0, "indentation": 0.003}
     image = probe_features.UltrasoundImage()
-    feature_sets = (FEATURES,)
+    feature_sets = (FEATURES, ORIENTATION)
     priors = PRIORS
     sensors: ClassVar[dict[str, Callable[..., SensorSetup]]] = {
         "camera": camera_setup,
@@ -150,7 +184,10 @@ class UltrasoundScene(Scene):
           the slice.
         """
         inputs = {"mu": [0, 2, 4], "phi": [2], "omega": [4]}
+        # (ω in 3-D: each component affine in the rotation, the phantom's frame unknown)
+        inputs.update({w: [3, 4, 5] for w in ORIENTATION_NAMES})
         folded = {"mu": [], "phi": [3, 4], "omega": []}
+        folded.update({w: [] for w in ORIENTATION_NAMES})
         return AffineRegressor(
             6,
             [inputs[f] for f in fs.names],
@@ -175,7 +212,11 @@ class UltrasoundScene(Scene):
           (1/(m per pixel) when the image plane holds the x axis);
         - ``omega_offset`` (rad): the model's ω at the home orientation: the tissue
           surface's tilt, as the camera sees it through its calibration, relative to
-          the probe's home orientation in its image plane.
+          the probe's home orientation in its image plane;
+        - with the 3-D orientation (the camera's ``output="orientation"``):
+          ``body_rotation_{x,y,z}`` (rad), the rotation vector of the phantom's frame
+          from the task frame as the camera sees it (the nearest rotation to the slope
+          matrix ∂ω/∂r, which is R_bᵀ), and ``omega_offset_{x,y,z}``.
         """
         out: dict[str, float] = {}
         x = None if x is None else np.asarray(x, dtype=float)
@@ -194,6 +235,18 @@ class UltrasoundScene(Scene):
             out["image_scale"] = float(-params["mu.x0"])
         if "omega.1" in params:
             out["omega_offset"] = float(params["omega.1"])
+        if all(f"{w}.x{j}" in params for w in ORIENTATION_NAMES for j in (3, 4, 5)):
+            # ω ≈ ω₀ + M r with M ≈ R_bᵀ: the phantom's rotation R_b from the task frame,
+            # as the camera sees it through its calibration (M's nearest rotation)
+            M = np.array([[params[f"{w}.x{j}"] for j in (3, 4, 5)] for w in ORIENTATION_NAMES])
+            if np.isfinite(M).all():
+                U, _, Vt = np.linalg.svd(M)
+                R = U @ Vt
+                if np.linalg.det(R) > 0:
+                    for a, v in zip("xyz", rotvec(R.T), strict=True):
+                        out[f"body_rotation_{a}"] = float(v)  # rad, a rotation vector
+            for a, w in zip("xyz", ORIENTATION_NAMES, strict=True):
+                out[f"omega_offset_{a}"] = float(params[f"{w}.1"])
         return out
 
     def _apply_params(self) -> None:
@@ -212,6 +265,8 @@ class UltrasoundScene(Scene):
         mujoco.mj_resetData(self.model, d)
         mujoco.mj_kinematics(self.model, d)
         self._R_home = d.site("probe").xmat.reshape(3, 3).copy()
+        # the probe's orientation in the phantom's frame at home: ω's zero
+        self._R_ref = d.site("surface").xmat.reshape(3, 3).T @ self._R_home
         top = d.site("surface").xpos[2]  # the surface at rest
         p = d.site("probe").xpos.copy()
         p[2] = top - self.params["indentation"]
@@ -230,6 +285,20 @@ class UltrasoundScene(Scene):
         x[:3] = d.site_xpos[p]
         x[3:] = rotvec(R @ self._R_home.T)
         return x
+
+    @property
+    def R_ref(self) -> np.ndarray:
+        """The probe's orientation in the phantom's frame at home (ω = 0 there)."""
+        self._home_x  # noqa: B018  (computed with the home pose)
+        return self._R_ref
+
+    def orientation(self, data=None) -> np.ndarray:
+        """(ω_x, ω_y, ω_z) from true geometry: the probe's orientation in the phantom's
+        frame (the surface site's), from home."""
+        d = self.data if data is None else data
+        R_probe, _ = self.probe_frame(d)
+        R_body = d.site("surface").xmat.reshape(3, 3)
+        return probe_features.relative_orientation(R_probe, R_body, self.R_ref)
 
     def surface_normal(self, data=None) -> np.ndarray:
         """The tissue surface's outward normal, world frame, shape (3,)."""

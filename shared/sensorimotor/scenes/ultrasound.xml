@@ -49,7 +49,20 @@
         <geom name="tissue" type="box" size="0.12 0.12 0.005" rgba="0.95 0.8 0.75 1"
               mass="0.05" solref="0.004 1" friction="0.05 0.001 0.0001" priority="1"
               group="1"/>
+        <!-- The layer's own inertia, stated: geoms off its centre (the fiducial below)
+             would turn its principal axes, and MuJoCo's contact softness, scaled by the
+             body's inverse weight at qpos0 (20 → 6.6), made the contact 1.7% stiffer. -->
+        <inertial pos="0 0 0" mass="0.05" diaginertia="0.00024042 0.00024042 0.00048"/>
         <site name="surface" pos="0 0 0.005" size="0.005"/>
+        <!-- A fiducial on the phantom, off the probe's reach: a bar and a block on one
+             line along the body's x axis, 3 mm proud of the surface.  The surface's
+             plane gives two angles; the line gives the third, the block at its +x end
+             its sign, so a depth camera recovers the whole orientation.  No contact,
+             and no mass: the body's inertial above is stated. -->
+        <geom name="fiducial_bar" type="box" size="0.04 0.005 0.0015" pos="-0.06 0.08 0.0065"
+              rgba="0.6 0.3 0.3 1" contype="0" conaffinity="0" group="1"/>
+        <geom name="fiducial_block" type="box" size="0.006 0.005 0.0015" pos="0.0 0.08 0.0065"
+              rgba="0.6 0.3 0.3 1" contype="0" conaffinity="0" group="1"/>
       </body>
     </body>
 

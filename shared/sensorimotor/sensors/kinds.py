@@ -75,6 +75,9 @@ class Camera(_Extrinsics, Sensor):
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = 0
         self._opt.geomgroup[self.group] = 1
+        # and no sites: they are drawn (as spheres) by default, and the ultrasound's
+        # force/torque site at the flange stood 11 cm above the phantom in its cloud
+        self._opt.sitegroup[:] = 0
         self._far = 0.99 * m.vis.map.zfar * m.stat.extent
 
     def render(self) -> np.ndarray:
