@@ -895,3 +895,19 @@ def test_rls_follows_a_doubled_stiffness_after_one_probe():
         est.observe(np.zeros(1), np.array([k * (0.1 - x)]), x=np.array([x]))
     assert est.state()["counters"]["inflations"] >= 1
     assert abs(-est.parameters[1] / k - 1) < 1e-3
+
+
+def test_an_rls_state_round_trips_and_one_from_before_it_starts_from_p0():
+    reg = AffineRegressor(1, [[0]], features=["phi"])
+    est = Parametric(reg, [0.0, -1000.0], solver="rls", seed=True, x_scale=[0.027])
+    for x in (0.097, 0.0975, 0.097, 0.0972):
+        est.observe(np.zeros(1), np.array([3000.0 * (0.1 - x)]), x=np.array([x]))
+    back = Parametric.from_state(est.state())
+    np.testing.assert_array_equal(back._P, est._P)
+    np.testing.assert_array_equal(back.parameters, est.parameters)
+    old = est.state()
+    for key in ("P", "x_ref", "x_ref_set", "reopen"):
+        del old["arrays"][key]
+    fresh = Parametric.from_state(old)
+    np.testing.assert_array_equal(fresh.parameters, est.parameters)
+    np.testing.assert_array_equal(fresh._P, np.diag(fresh._P0))

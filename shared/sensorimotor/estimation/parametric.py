@@ -7,7 +7,7 @@ last K observations::
 
 and the Jacobian follows from the structure, Â(x) = ∂/∂x (L(x) π̂).
 
-Two solvers reach that minimum:
+Three solvers reach that minimum:
 
 - ``lstsq`` (the default): the minimum itself, every observation.  Stacking the window,
   Φ = [L(x_1); …; L(x_K)] and Y, π̂ = argmin ‖Φπ − Y‖² + ρ‖C(π − π̂_prev)‖², solved by
@@ -371,6 +371,9 @@ class Parametric(Estimator):
         e = y − H θ,  S = H P Hᵀ + R,      H = L(x) − (L(x_ref) − L(0))
         e_i² > gate² S_ii:  P_ii-block += diag(P0_i-block), S again
         K = P Hᵀ S⁻¹,  θ ← θ + K e,  P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ   (Joseph)
+
+        on the parameters ``a`` that may learn (a slope of a coordinate at rest is held,
+        its cross-covariance carried: a Schmidt update); then centred on x, P ← T P Tᵀ.
         """
         offsets = getattr(self.regressor, "offsets", None)
         if offsets is not None and not self._x_ref_set[0]:
@@ -407,7 +410,7 @@ class Parametric(Estimator):
         self._reopen[:] = far
         if far.any():
             # the world changed under these features: their parameters are uncertain again
-            # (every parameter of theirs: the rows of L(x) that are not zero somewhere)
+            # (every parameter of theirs: each feature's block of π)
             cols = np.flatnonzero(self._depends[far].any(axis=0))
             P[cols, cols] += self._P0[cols]
             Paa = P[np.ix_(a, a)]
@@ -566,6 +569,8 @@ class Parametric(Estimator):
         *("_pi", "_win_L", "_win_y", "_win_x", "_win_len", "_x", "_seeded"),
         *("_P", "_x_ref", "_x_ref_set", "_reopen"),
     )
+    #: (a snapshot from before the recursive solver has none: it starts from P0)
+    _OPTIONAL_ARRAYS = Estimator._OPTIONAL_ARRAYS | {"_P", "_x_ref", "_x_ref_set", "_reopen"}
 
     def _config(self) -> dict[str, Any]:
         spec = self.regressor.spec() if hasattr(self.regressor, "spec") else None
