@@ -152,7 +152,8 @@ def run(ctx: Context) -> Result:
     if missed:
         pinned = sum(r["counts"]["probes"] > 0 for r in missed)
         why.append(
-            f"Of the {len(missed)} targets the units did not reach, {pinned} ended pinned at "
+            f"Of the {len(missed)} target{'s' * (len(missed) != 1)} the units did not "
+            f"reach, {pinned} ended pinned at "
             "a workspace bound (the servo's probes inwards, counted, did not free it): "
             "there a coordinate cannot move, so its column of Â, learned from scratch, is "
             "never corrected, and a wrong-signed one keeps pushing the robot into the "
