@@ -241,7 +241,7 @@ class Servo:
         self._since_probe = 0  # actions since the last exploring probe
         self._probe_back: np.ndarray | None = None  # the return from the last probe
         self._exploring = False  # in an episode of exploration
-        self._pinned_for, self._pinned_best = 0, np.inf
+        self._pinned = _NoProgress(consecutive=False)  # over one stay at a bound
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
         self.at_bounds: dict[str, str] = {}  # at a bound u pushes beyond: "lower"/"upper"
@@ -259,7 +259,7 @@ class Servo:
         if self.tolerance is not None and not (self.tolerance > 0).all():
             raise ValueError(f"tolerance: expected positive numbers, got {self.tolerance}")
         self.stall_after = check.count("stall_after", stall_after)
-        self._stalled_for, self._stalled_best = 0, np.inf
+        self._stall = _NoProgress(consecutive=True)
         self.within_tolerance: bool | None = None
         self.converged_relative: bool | None = None
         self._targets: dict[tuple[str, ...], np.ndarray] = {}  # y* set per feature set
@@ -304,7 +304,7 @@ class Servo:
         if fs is self.feature_set and not same:  # (re-sent unchanged: nothing changes)
             self.target = y
             self.e0_norm = None  # measured at the next features
-            self._stalled_for, self._stalled_best = 0, np.inf
+            self._stall.reset()
         return y
 
     def targets(self) -> dict[str, list[float]]:
@@ -718,7 +718,7 @@ class Servo:
         self.converged_relative = norm <= slack * self.converged_fraction * self.e0_norm
         self.within_tolerance = bool(np.all(np.abs(e) <= slack * tol))
         done = self.converged_relative or self.within_tolerance
-        if self._pinned(norm, done):
+        if self._pinned_long(norm, done):
             return self._probe(at)
         self.status = "converged" if done else "converging"
         reasons = []
@@ -781,25 +781,19 @@ class Servo:
         """Actions in a row, while converging, that did not bring the error 1% below its
         best; that count once it reaches ``stall_after``, else 0."""
         if done or not self.stall_after:
-            self._stalled_for, self._stalled_best = 0, np.inf
+            self._stall.reset()
             return 0
-        if norm < 0.99 * self._stalled_best:
-            self._stalled_for, self._stalled_best = 0, norm
-            return 0
-        self._stalled_for += 1
-        return self._stalled_for if self._stalled_for >= self.stall_after else 0
+        count = self._stall.step(norm)
+        return count if count >= self.stall_after else 0
 
-    def _pinned(self, norm: float, done: bool) -> bool:
+    def _pinned_long(self, norm: float, done: bool) -> bool:
         """Count, over one stay pinned at a bound (it ends when nothing is pinned, or at
         convergence), the actions that did not bring the error 1% below its best; True
         at the ``probe_after``-th."""
         if not self.at_bounds or done or not self.probe_after:
-            self._pinned_for, self._pinned_best = 0, np.inf
-        elif norm < 0.99 * self._pinned_best:
-            self._pinned_best = norm
-        else:
-            self._pinned_for += 1
-        return self._pinned_for >= self.probe_after > 0
+            self._pinned.reset()
+            return False
+        return self._pinned.step(norm) >= self.probe_after
 
     def _probe(self, at: str):
         """One step inwards on each pinned coordinate, ``probe_fraction`` of its box."""
@@ -808,7 +802,7 @@ class Servo:
         for name, side in self.at_bounds.items():
             j = self.task.index(name)
             u[j] = self.probe_fraction * (hi[j] - lo[j]) * (-1.0 if side == "upper" else 1.0)
-        self._pinned_for, self._pinned_best = 0, np.inf
+        self._pinned.reset()
         why = f"pinned at a workspace bound: probing inwards on {at}"
         return self._emit(u, "converging", why, "probes")
 
@@ -926,6 +920,27 @@ class Servo:
             },
             "counts": dict(self.counts),
         }
+
+
+class _NoProgress:
+    """Actions that did not bring the error 1% below its best so far: counted since the
+    last :meth:`reset`, or, ``consecutive``, since the last one that did."""
+
+    def __init__(self, consecutive: bool):
+        self.consecutive = consecutive
+        self.reset()
+
+    def reset(self) -> None:
+        self.count, self.best = 0, np.inf
+
+    def step(self, norm: float) -> int:
+        if norm < 0.99 * self.best:
+            self.best = norm
+            if self.consecutive:
+                self.count = 0
+        else:
+            self.count += 1
+        return self.count
 
 
 def _inwards(x: np.ndarray, j: int, size: float, lo: np.ndarray, hi: np.ndarray) -> float:
