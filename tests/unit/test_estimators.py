@@ -911,3 +911,15 @@ def test_an_rls_state_round_trips_and_one_from_before_it_starts_from_p0():
     fresh = Parametric.from_state(old)
     np.testing.assert_array_equal(fresh.parameters, est.parameters)
     np.testing.assert_array_equal(fresh._P, np.diag(fresh._P0))
+
+
+def test_rls_on_a_plain_callable_inflates_everything_on_a_change():
+    """A regressor that says nothing of its structure: a 6σ change inflates every
+    parameter and unexcites every coordinate (it raised AttributeError, asking the
+    callable for its inputs)."""
+    est = Parametric(lambda x: np.array([[1.0, x[0]]]), [0.0, 1.0], n=1, solver="rls")
+    for x in (0.0, 1.0, 2.0):
+        est.observe(np.zeros(1), np.array([2.0 * x]), x=np.array([x]))
+    est.observe(np.zeros(1), np.array([1e4]), x=np.array([3.0]))
+    assert est.counters["inflations"] == 1
+    assert np.all(est.excitation() == 0.0)

@@ -112,10 +112,24 @@ class AffineRegressor:
         # Column offset of each feature's block of parameters.
         sizes = [1 + len(s) + len(a) for s, a in zip(self.inputs, self.folded, strict=True)]
         self._start = np.cumsum([0, *sizes])[:-1]
+        # The structure per parameter: its feature, its input j (-1 for the offset), and
+        # whether it multiplies |x_j|.
+        self.param_feature = np.repeat(np.arange(self.m), sizes)
+        self.param_input = np.array(
+            [j for s, a in zip(self.inputs, self.folded, strict=True) for j in (-1, *s, *a)],
+            dtype=np.intp,
+        )
+        self.param_folded = np.array(
+            [
+                f
+                for s, a in zip(self.inputs, self.folded, strict=True)
+                for f in [False] * (1 + len(s)) + [True] * len(a)
+            ],
+            dtype=bool,
+        )
         self._J = np.zeros((self.m, self.p, self.n))
-        for i, s in enumerate(self.inputs):
-            for k, j in enumerate(s):
-                self._J[i, self._start[i] + 1 + k, j] = 1.0
+        plain = np.flatnonzero((self.param_input >= 0) & ~self.param_folded)
+        self._J[self.param_feature[plain], plain, self.param_input[plain]] = 1.0
 
     @property
     def offsets(self) -> np.ndarray:
@@ -125,12 +139,10 @@ class AffineRegressor:
     def __call__(self, x) -> np.ndarray:
         """L(x), shape (m, p)."""
         x = check.vector("x", x, self.n)
+        j = self.param_input
+        v = np.where(j < 0, 1.0, x[np.maximum(j, 0)])  # 1, x_j, or |x_j| per parameter
         L = np.zeros((self.m, self.p))
-        for i, (s, a) in enumerate(zip(self.inputs, self.folded, strict=True)):
-            c = self._start[i]
-            L[i, c] = 1.0
-            L[i, c + 1 : c + 1 + len(s)] = x[s]
-            L[i, c + 1 + len(s) : c + 1 + len(s) + len(a)] = np.abs(x[a])
+        L[self.param_feature, np.arange(self.p)] = np.where(self.param_folded, np.abs(v), v)
         return L
 
     def jacobian(self, x) -> np.ndarray:
@@ -138,10 +150,16 @@ class AffineRegressor:
         ones (0 at x_j = 0, the mean of the two sides)."""
         x = check.vector("x", x, self.n)
         J = self._J.copy()
-        for i, (s, a) in enumerate(zip(self.inputs, self.folded, strict=True)):
-            for k, j in enumerate(a):
-                J[i, self._start[i] + 1 + len(s) + k, j] = np.sign(x[j])
+        c = np.flatnonzero(self.param_folded)
+        J[self.param_feature[c], c, self.param_input[c]] = np.sign(x[self.param_input[c]])
         return J
+
+    def inputs_of(self, features) -> np.ndarray:
+        """The coordinates the parameters of ``features`` (indices, or a mask of m) depend
+        on, sorted, shape (k,)."""
+        mine = np.zeros(self.m, dtype=bool)
+        mine[features] = True
+        return np.unique(self.param_input[mine[self.param_feature] & (self.param_input >= 0)])
 
     def spec(self) -> dict[str, Any]:
         out = {"name": self.name, "n": self.n, "inputs": self.inputs, "features": self.features}
@@ -254,6 +272,7 @@ class Parametric(Estimator):
             raise ValueError(f"regressor: expected L(x) of shape (m, p), got {L.shape}")
         super().__init__(L.shape[0], n)
         self.p = L.shape[1]
+        self._L0 = L  # L(0): the centred models shift by L(c) − L(0)
         self.regressor = regressor
         if regressor_jacobian is None:
             regressor_jacobian = getattr(regressor, "jacobian", None)
@@ -291,25 +310,14 @@ class Parametric(Estimator):
         self._x_ref = np.zeros(self.n)
         self._x_ref_set = np.array([False])
         self._reopen = np.zeros(self.m, dtype=bool)  # features whose offsets reopen next
-        # which parameters each feature's prediction uses (m, p): its block of π for an
-        # AffineRegressor; all of them for a plain callable (nothing says otherwise)
-        self._depends = np.ones((self.m, self.p), dtype=bool)
-        if hasattr(self.regressor, "folded"):
-            self._depends[:] = False
-            bounds = [*self.regressor.offsets, self.p]
-            for i in range(self.m):
-                self._depends[i, bounds[i] : bounds[i + 1]] = True
 
     def _prior_covariance(self) -> np.ndarray:
         """P0's diagonal: each offset's variance 1000², each slope's (100 / its input's
-        range)², for an affine regressor; 1000² everywhere for a plain callable."""
+        range)², for an affine regressor with ``x_scale``; 1000² everywhere else."""
         P0 = np.full(self.p, 1e6)
-        if not hasattr(self.regressor, "folded"):
-            return P0
-        for i, (S, F) in enumerate(zip(self.regressor.inputs, self.regressor.folded, strict=True)):
-            c = self.regressor.offsets[i]
-            for k, j in enumerate([*S, *F]):
-                P0[c + 1 + k] = 1e6 if self.x_scale is None else (100.0 / self.x_scale[j]) ** 2
+        if hasattr(self.regressor, "param_input") and self.x_scale is not None:
+            slopes = self.regressor.param_input >= 0
+            P0[slopes] = (100.0 / self.x_scale[self.regressor.param_input[slopes]]) ** 2
         return P0
 
     def forget(self, rows=None) -> None:
@@ -375,7 +383,7 @@ class Parametric(Estimator):
         on the parameters ``a`` that may learn (a slope of a coordinate at rest is held,
         its cross-covariance carried: a Schmidt update); then centred on x, P ← T P Tᵀ.
         """
-        offsets = getattr(self.regressor, "offsets", None)
+        offsets = getattr(self.regressor, "offsets", None)  # (None: a plain callable)
         if offsets is not None and not self._x_ref_set[0]:
             self._x_ref[:] = x
             self._x_ref_set[0] = True
@@ -384,10 +392,8 @@ class Parametric(Estimator):
         if offsets is None:
             H, theta = L, self._pi.copy()
         else:
-            shift = np.asarray(self.regressor(self._x_ref)) - np.asarray(
-                self.regressor(np.zeros(self.n))
-            )
-            H, theta = L - shift, self._pi_centred(self.regressor(self._x_ref))
+            L_ref = np.asarray(self.regressor(self._x_ref), dtype=float)
+            H, theta = L - (L_ref - self._L0), self._pi_centred(L_ref)
         R = np.diag(self.measurement_noise if noise is None else noise)
         P = self._P + self.process_noise * np.diag(self._P0)
         # Slopes learn only from a coordinate that moved by min_motion of its range since
@@ -409,22 +415,21 @@ class Parametric(Estimator):
         far = e**2 > self.gate**2 * np.diag(S)
         self._reopen[:] = far
         if far.any():
-            # the world changed under these features: their parameters are uncertain again
-            # (every parameter of theirs: each feature's block of π)
-            cols = np.flatnonzero(self._depends[far].any(axis=0))
+            # the world changed under these features: their parameters are uncertain
+            # again, and the coordinates they depend on unexcited (the controller probes
+            # them: Fusion.unknown_columns), which tells their slopes apart.  (A plain
+            # callable says nothing of its structure: all of them.)
+            if offsets is None:
+                cols, coords = np.arange(self.p), np.arange(self.n)
+            else:
+                cols = np.flatnonzero(far[self.regressor.param_feature])
+                coords = self.regressor.inputs_of(far)
             P[cols, cols] += self._P0[cols]
             Paa = P[np.ix_(a, a)]
             S = Ha @ Paa @ Ha.T + R
             self._counters.bump("inflations")
-            # and the coordinates they depend on are unexcited again: the controller
-            # probes them (Fusion.unknown_columns), which tells their slopes apart
-            for i in np.flatnonzero(far):
-                coords = [
-                    *self.regressor.inputs[i],
-                    *getattr(self.regressor, "folded", [[]] * self.m)[i],
-                ]
-                self._excitation[coords, :] = 0.0
-                self._excitation[:, coords] = 0.0
+            self._excitation[coords, :] = 0.0
+            self._excitation[:, coords] = 0.0
         with np.errstate(over="ignore", invalid="ignore"):
             try:
                 K = np.linalg.solve(S, Ha @ Paa).T
@@ -442,12 +447,12 @@ class Parametric(Estimator):
         if offsets is None:
             self._P = 0.5 * (P + P.T)
             return self._accept(theta, r, e)
-        pi = self._uncentre(theta, self.regressor(self._x_ref))
+        pi = self._uncentre(theta, L_ref)
         # Centre on x for the next observation: each offset becomes the feature's value
         # here, θ_i0' = θ_i0 + Σ_c (L_ic(x) − L_ic(x_ref)) θ_c, so P' = T P Tᵀ.  (An
         # observation at rest then tells the value here, and the next one's motion from
         # here the slopes: not an offset extrapolated to x_ref by stale slopes.)
-        D = L - np.asarray(self.regressor(self._x_ref), dtype=float)
+        D = L - L_ref
         D[:, offsets] = 0.0
         T = np.eye(self.p)
         T[offsets] += D
@@ -475,7 +480,7 @@ class Parametric(Estimator):
         # centred on the window's mean row L̄ (L(x̄) for the affine inputs; a folded
         # |x_j|'s mean is not |x̄_j|, and an uncentred column would mix with the offset's)
         Lbar = L.mean(axis=0)
-        shift = Lbar - np.asarray(self.regressor(np.zeros(self.n)))
+        shift = Lbar - self._L0
         Phi = (L - shift).reshape(k * self.m, self.p)
         theta0 = self._pi_centred(Lbar)
         res = self._win_y[:k].reshape(k * self.m) - Phi @ theta0

@@ -483,10 +483,9 @@ class Fusion:
         servo's approach moves its coordinates in lockstep (the probe presses in as it
         tilts), which leaves their effects unresolved."""
         structure = getattr(self.estimator, "regressor", None)
-        if self.estimator.kind == "parametric" and hasattr(structure, "inputs"):
+        if self.estimator.kind == "parametric" and hasattr(structure, "inputs_of"):
             blank = np.zeros(self.n, dtype=bool)
-            for cols in (*structure.inputs, *getattr(structure, "folded", [])):
-                blank[cols] = True
+            blank[structure.inputs_of(np.arange(structure.m))] = True
         elif self.A0_source == "scene":
             return []
         else:
