@@ -51,12 +51,21 @@ class Stack(LocalStack):
 
 
 def stack_for(
-    scene, mode, sensors, method="kalman", estimator=True, robot="bench", controller=True
+    scene,
+    mode,
+    sensors,
+    method="kalman",
+    estimator=True,
+    robot="bench",
+    controller=True,
+    seed=None,
 ):
+    """The stack, connected and alive; ``seed``: the sensors' noise seeds are
+    100·seed + their place (default: each sensor's own)."""
     s = Stack(robot)
     s.start("sim", "--scene", scene, "--mode", mode)
-    for k in sensors:
-        s.start(k, "--scene", scene)
+    for i, k in enumerate(sensors):
+        s.start(k, "--scene", scene, *([] if seed is None else ["--seed", str(100 * seed + i)]))
     if estimator:
         s.start("estimator", "--scene", scene, "--method", method)
     if controller:

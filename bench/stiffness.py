@@ -30,7 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import progress, table, write
-from closed_loop import SENSORS, Stack
+from closed_loop import SENSORS, stack_for
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -95,15 +95,10 @@ def settled_after(rows: list[dict], t0: float) -> float | None:
 
 
 def run(seed: int, mode: str, servo: float) -> dict:
-    s = Stack(f"k{seed}")
-    s.start("sim", "--scene", "ultrasound", "--mode", mode)
-    for i, k in enumerate(SENSORS["ultrasound"]):
-        s.start(k, "--scene", "ultrasound", "--seed", str(100 * seed + i))
-    s.start("estimator", "--scene", "ultrasound", "--method", "parametric")
-    s.start("controller", "--scene", "ultrasound")
+    s = stack_for(
+        "ultrasound", mode, SENSORS["ultrasound"], "parametric", robot=f"k{seed}", seed=seed
+    )
     try:
-        s.connect()
-        s.wait_alive("sim", "controller", "estimator", *SENSORS["ultrasound"], timeout=60)
         converged(s)
         nominal = servo_for(s, servo, f"seed {seed} nominal")
         k2 = 2.0 * UltrasoundScene.PARAMS["tissue_stiffness"]
