@@ -12,6 +12,8 @@ Both round-trip bit-exactly.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 DTYPE = "<f8"
@@ -67,7 +69,7 @@ def decode(name: str, obj, shape: tuple[int | None, ...] | None = None) -> np.nd
             data = np.asarray(raw, dtype=float)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{name}.data: expected a list of numbers") from exc
-    if data.ndim != 1 or data.size != int(np.prod(dims)):
+    if data.ndim != 1 or data.size != math.prod(dims):  # (np.prod: 20 µs a call)
         raise ValueError(f"{name}: {data.size} values do not fill shape {list(dims)}")
     a = data.reshape(dims)
     if shape is not None and (

@@ -501,16 +501,24 @@ def _unpack(data: bytes):
 
 def _shallow(body):
     """``body`` if it nests at most ``MAX_DEPTH`` deep (walked without recursion)."""
+    # (msgpack makes only dict, list and plain scalars: exact type tests, a tight loop;
+    # this runs on every message of every service, and of a replay)
+    nested, keys = (dict, list, tuple), (str, int, float, bool)
+    if type(body) not in nested:
+        return body
     stack = [(body, 1)]
     while stack:
         v, depth = stack.pop()
-        if isinstance(v, dict | list | tuple):
-            if depth > MAX_DEPTH:
-                raise MessageError(f"payload: nested deeper than {MAX_DEPTH}")
-            items = v.values() if isinstance(v, dict) else v
-            stack.extend((c, depth + 1) for c in items if isinstance(c, dict | list | tuple))
-            if isinstance(v, dict) and not all(isinstance(k, str | int | float) for k in v):
-                raise MessageError("payload: map keys must be strings or numbers")
+        if depth > MAX_DEPTH:
+            raise MessageError(f"payload: nested deeper than {MAX_DEPTH}")
+        if type(v) is dict:
+            for k in v:
+                if type(k) not in keys:
+                    raise MessageError("payload: map keys must be strings or numbers")
+            v = v.values()
+        for c in v:
+            if type(c) in nested:
+                stack.append((c, depth + 1))
     return body
 
 
