@@ -31,16 +31,13 @@ import zenoh
 from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
-from sensorimotor.keys import NOT_SENSORS, Keys
+from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
+from sensorimotor.logic.ingest import Ingest
 from sensorimotor.messages import (
     INPUT_ERRORS,
-    Features,
-    MessageError,
     check_request,
-    decode,
     encode,
-    parse_request,
 )
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
@@ -131,6 +128,7 @@ class EstimatorService:
             seq_window=settings.seq_window,
             announced_only=settings.announced_only,
         )
+        self.ingest = Ingest(self.fusion, self.keys, settings.motion)
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "state": 0}
@@ -202,23 +200,19 @@ class EstimatorService:
     # ---------------------------------------------------------------- inputs
     def on_state(self, sample) -> bool:
         try:
-            msg = decode("robot_state", sample.payload.to_bytes())
-            x = msg["x_target"] if self.settings.motion == "command" else msg["x"]
-            self._new_state |= msg.seq != self._state_seq
-            self._state_seq = msg.seq
-            return bool(self.fusion.on_state(msg.t, msg.seq, x))
+            out, seq = self.ingest.state(sample.payload.to_bytes())
         except INPUT_ERRORS as exc:
             self.rejected["state"] += 1
             self._bad.warning("rejected robot state #%d: %.200s", self.rejected["state"], exc)
             return False
+        self._new_state |= seq != self._state_seq
+        self._state_seq = seq
+        return bool(out)
 
     def on_features(self, sample) -> bool:
         try:
-            msg = decode("features", sample.payload.to_bytes())
+            out = self.ingest.features(sample.key_expr, sample.payload.to_bytes())
             sensor = self.keys.sensor_of(sample.key_expr)
-            if msg["sensor"] != sensor:
-                raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
-            out = self.fusion.on_features(Features.of(msg))
             tr = self.fusion.sensors.get(sensor)
             if tr is not None and tr.alive:  # (not every id that publishes: a flood of them)
                 self._ask_info(sensor)
@@ -241,10 +235,9 @@ class EstimatorService:
 
     def on_alive(self, sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
-        if name in NOT_SENSORS:
-            return
         alive = sample.kind == zenoh.SampleKind.PUT
-        self.fusion.on_alive(name, alive)
+        if not self.ingest.alive(name, alive):
+            return
         log.info("sensor %s %s", name, "appeared" if alive else "went away")
         if alive:
             self._asked.pop(name, None)  # a new instance: ask again
@@ -258,7 +251,7 @@ class EstimatorService:
             return
         before = self.fusion.features
         try:
-            self.fusion.on_info(sensor, parse_request(reply.ok.payload.to_bytes()))
+            self.ingest.info(sensor, reply.ok.payload.to_bytes())
         except INPUT_ERRORS as exc:
             log.warning("sensor %s: unreadable info: %.200s", sensor, exc)
             return
@@ -281,14 +274,28 @@ class EstimatorService:
                 jacobian=f.jacobian(),
                 updates=f.updates,
                 unknown=f.unknown_columns(),
+                state_seq=next(reversed(f.states)) if f.states else None,
             )
         )
         self._last_pub = time.monotonic()
         self._new_state = False
 
     def report(self) -> dict[str, Any]:
+        f, s = self.fusion, self.settings
         return {
-            **self.fusion.report(),
+            **f.report(),
+            # what a replay needs to run this estimator again (sensorimotor replay)
+            "settings": {
+                "method": f.method,
+                "params": dict(f.params),
+                "A0": s.A0,
+                "motion": s.motion,
+                "stale_after": f.stale_after,
+                "pair_timeout": f.pair_timeout,
+                "history": f.history,
+                "seq_window": f.seq_window,
+                "announced_only": f.announced_only,
+            },
             "rejected_messages": dict(self.rejected),
             "snapshots": dict(self.snapshots),
             "overruns": self.ep.overruns,

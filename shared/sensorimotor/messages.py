@@ -170,6 +170,9 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         # columns the estimator knows nothing of: zero in A0 and never excited since
         # (absent: none); the controller explores them
         "unknown": _optional(_names),
+        # seq of the newest robot state the estimator had (absent: none yet); a replay
+        # starts where the live estimator did
+        "state_seq": _optional(_int),
     },
 }
 

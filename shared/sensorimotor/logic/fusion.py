@@ -82,6 +82,8 @@ class SensorTrack:
     last_t: float | None = None  # sim time of its last features
     last_seq: int = -1  # state_seq of its last features
     last_wall: float | None = None  # monotonic time of its last features
+    last_received: int | None = None  # state_seq of the last features it sent, used or not
+    first_received: int | None = None  # ... of the first (where a replay of it starts)
     x_last: np.ndarray | None = None  # x at its last observation
     counts: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(
@@ -119,6 +121,7 @@ class SensorTrack:
             "last_t": self.last_t,
             "stale": self.stale(now, after),
             "nis": self.nis,
+            "first_seq": self.first_received,
             **self.counts,
         }
 
@@ -295,6 +298,16 @@ class Fusion:
         when none does, those of this sensor): the camera's ``output="samples"`` on the
         beam (m > n), the planar tracker's two points."""
         tr = self._track(sensor)
+        if not tr.informed:
+            # after which of its messages (their count, and the state_seq of the last):
+            # a replay applies the announcement there (the reply's arrival is a race)
+            self._event(
+                "sensor-informed",
+                sensor,
+                "info answered",
+                messages=tr.counts["messages"],
+                after_seq=tr.last_received,
+            )
         tr.informed = True
         tr.kind = info.get("kind") or info.get("modality")
         cal = info.get("calibration")
@@ -357,6 +370,9 @@ class Fusion:
         """One features message; returns what it did (None if it only waits)."""
         tr = self._track(fs.sensor)
         tr.counts["messages"] += 1
+        tr.last_received = fs.state_seq
+        if tr.first_received is None:
+            tr.first_received = fs.state_seq
         if self.announced_only and not (tr.alive and tr.informed):
             tr.counts["unannounced"] += 1
             return {"sensor": fs.sensor, "status": "unannounced"}

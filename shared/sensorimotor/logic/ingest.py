@@ -1,0 +1,59 @@
+"""Bus payloads → :class:`~sensorimotor.logic.fusion.Fusion`: the one path from what the
+bus carries into the estimate, for the estimator service (live) and for
+``sensorimotor replay`` (a recording, offline), so that the two cannot differ.
+
+Each method decodes and validates its payload and raises one of
+:data:`~sensorimotor.messages.INPUT_ERRORS` for a bad one (the caller counts it)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sensorimotor.keys import NOT_SENSORS, Keys
+from sensorimotor.logic.fusion import Fusion
+from sensorimotor.messages import Features, MessageError, decode, parse_request
+
+
+class Ingest:
+    """Feeds one :class:`Fusion` from raw payloads.
+
+    Parameters
+    ----------
+    fusion : Fusion
+    keys : Keys
+        The robot's keys (a features key names its sensor).
+    motion : str
+        ``command``: the motion is the commanded x_target's (the position interface's
+        x_{t+1} = x_t + u_t); ``measured``: the measured x's.
+    """
+
+    def __init__(self, fusion: Fusion, keys: Keys, motion: str = "command"):
+        if motion not in ("command", "measured"):
+            raise ValueError(f"motion: expected command or measured, got {motion!r}")
+        self.fusion, self.keys, self.motion = fusion, keys, motion
+
+    def state(self, payload: bytes) -> tuple[list[dict[str, Any]], int]:
+        """A ``robot/state``: (what the samples it unblocked did, its seq)."""
+        msg = decode("robot_state", payload)
+        x = msg["x_target"] if self.motion == "command" else msg["x"]
+        return self.fusion.on_state(msg.t, msg.seq, x), msg.seq
+
+    def features(self, key, payload: bytes) -> dict[str, Any] | None:
+        """A ``sensors/<id>/features`` put on ``key``: what it did (None: it waits for its
+        robot state)."""
+        msg = decode("features", payload)
+        sensor = self.keys.sensor_of(key)
+        if msg["sensor"] != sensor:
+            raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
+        return self.fusion.on_features(Features.of(msg))
+
+    def info(self, sensor: str, payload: bytes) -> None:
+        """A sensor's ``sensors/<id>/info`` reply."""
+        self.fusion.on_info(sensor, parse_request(payload))
+
+    def alive(self, name: str, alive: bool) -> bool:
+        """Liveliness of ``alive/<name>``; False for a service that is not a sensor."""
+        if name in NOT_SENSORS:
+            return False
+        self.fusion.on_alive(name, alive)
+        return True
