@@ -3,6 +3,7 @@
 #   docker compose up                      # the beam scene
 #   SCENE=ultrasound docker compose --profile ultrasound up
 #   docker compose stop camera && docker compose --profile alt up -d tracker   # swap
+#   docker compose --profile record up     # and record the run (./recordings/*.mcap)
 #
 # It reads SCENE (beam), METHOD (kalman), MODE (realtime), ROBOT (robot), ROUTER_PORT
 # (7447), SENSORIMOTOR_IMAGE and BASE_IMAGE from the environment or an .env file; every
@@ -100,6 +101,19 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "sensorimotor.transport.health", "tracker"]
+
+  recorder:
+    <<: *service
+    # Every key of the robot to MCAP, in $RECORD_DIR (./recordings) on the host:
+    #   docker compose --profile record up      (sensorimotor recorder stop|start|split)
+    command: ["python", "-m", "services.recorder.main", "--folder", "/recordings",
+              "--max-seconds", "${RECORD_ROTATE:-0}"]
+    profiles: [record]
+    volumes:
+      - ${RECORD_DIR:-./recordings}:/recordings
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "recorder"]
 
   estimator:
     <<: *service

@@ -329,6 +329,14 @@ def cmd_up(a: argparse.Namespace) -> int:
         missing = [s for s in scene_services(a.scene) if s not in have]
         if missing:
             print(f"[up] not in this checkout yet: {', '.join(missing)}", flush=True)
+    if a.record:
+        # first after the router: subscribed before any other service says a word, so
+        # that a replay sees the estimator from its first update
+        if Path(a.record).exists():
+            print(f"sensorimotor up: --record: {a.record} exists", file=sys.stderr)
+            return 2
+        wanted = ["recorder", *(s for s in wanted if s != "recorder")]
+        per_service["recorder"] = ["--path", str(Path(a.record).resolve())]
     try:
         import importlib
 
@@ -886,6 +894,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="TLS, passwords and access control: each service's DIR/<name>.json5, as "
         "deploy/secure/make-secrets.sh DIR writes them (with --router tls/...)",
     )
+    up.add_argument(
+        "--record",
+        metavar="PATH",
+        help="record the run to this MCAP file (the recorder service, from the start)",
+    )
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
     up.add_argument(
         "--log-level",
@@ -960,6 +973,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", default="docs/schemas", help="folder (default docs/schemas)")
     sc.add_argument("--check", action="store_true", help="exit 1 unless they are up to date")
     sc.set_defaults(func=cmd_schemas)
+
+    from sensorimotor.cli_recording import add_parsers
+
+    add_parsers(sub, _bus_arguments)
 
     sw = sub.add_parser("swap", help="docker compose: stop a sensor container, start another")
     sw.add_argument("old", help="service to stop, e.g. camera")

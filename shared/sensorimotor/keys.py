@@ -18,6 +18,7 @@ controller/control              queryable           gains, limit, damping at run
 sim/jacobian                    queryable           ground truth, for evaluation
 sim/control                     queryable           reset, scenario changes
 up/state                        queryable           ``sensorimotor up``: its processes, restarts
+recorder/control                queryable           start, stop, status, split a recording
 alive/<service>                 liveliness token    every service
 ==============================  ==================  ==============================
 """
@@ -44,9 +45,10 @@ CONTROL_QUERYABLES = (
     "controller/control",
     "controller/target",
     "sensors/*/control",
+    "recorder/control",
 )
 #: The services that hold an ``alive/<service>`` token but are not sensors.
-NOT_SENSORS = frozenset({"router", "sim", "estimator", "controller"})
+NOT_SENSORS = frozenset({"router", "sim", "estimator", "controller", "recorder", "viz"})
 
 
 def _plain(kind: str, name: str) -> str:
@@ -83,6 +85,9 @@ class Keys:
     sim_jacobian = property(lambda self: self._k("sim/jacobian"))
     sim_control = property(lambda self: self._k("sim/control"))
     up_state = property(lambda self: self._k("up/state"))
+    recorder_control = property(lambda self: self._k("recorder/control"))
+    #: Everything of this robot (the recorder's subscription).
+    everything = property(lambda self: self._k("**"))
     #: Every sensor's features: ``sensors/*/features``.
     all_features = property(lambda self: self._k("sensors/*/features"))
     all_info = property(lambda self: self._k("sensors/*/info"))
@@ -99,6 +104,14 @@ class Keys:
 
     def alive(self, service: str) -> str:
         return self._k(f"alive/{_plain('service', service)}")
+
+    def relative(self, key) -> str:
+        """``key`` without the robot's prefix (``sensorimotor/robot/robot/state`` →
+        ``robot/state``); ValueError for a key of another robot."""
+        key = str(key)
+        if not key.startswith(self.prefix + "/"):
+            raise ValueError(f"key: {key!r} is not under {self.prefix!r}")
+        return key[len(self.prefix) + 1 :]
 
     def sensor_of(self, key: str) -> str:
         """The sensor id in a ``sensors/<sensor>/...`` key."""

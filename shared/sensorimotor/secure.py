@@ -48,7 +48,16 @@ from sensorimotor.keys import CONTROL_QUERYABLES, STATE_QUERYABLES
 #: The sensors of every scene (a sensor's id is its service's name).
 SENSORS = ("camera", "tracker", "force", "ultrasound")
 #: Every identity that gets a certificate and a password.
-IDENTITIES = ("router", "sim", *SENSORS, "estimator", "controller", "operator", "observer")
+IDENTITIES = (
+    "router",
+    "sim",
+    *SENSORS,
+    "estimator",
+    "controller",
+    "recorder",
+    "operator",
+    "observer",
+)
 
 #: Zenoh's ACL message kinds.
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "reply"]
@@ -92,6 +101,12 @@ def _rights(identity: str) -> dict[str, list[str]]:
             "put": ["robot/command"],
             "declare_queryable": ["controller/target", "controller/state", "controller/control"],
             "liveliness_token": ["alive/controller"],
+        }
+    if identity == "recorder":
+        # (it reads everything, and asks only the state queryables, as anyone may)
+        return {
+            "declare_queryable": ["recorder/control"],
+            "liveliness_token": ["alive/recorder"],
         }
     if identity == "operator":
         # (``sensorimotor up`` runs as the operator and serves up/state)

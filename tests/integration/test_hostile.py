@@ -29,7 +29,7 @@ from tests.integration.conftest import sim_answered, sim_status
 pytestmark = pytest.mark.integration
 
 FUZZ_PER_KEY = 150
-SERVICES = ("router", "sim", "tracker", "estimator", "controller")
+SERVICES = ("router", "sim", "tracker", "estimator", "controller", "recorder")
 
 
 def nested(depth: int, leaf=0):
@@ -108,6 +108,11 @@ QUERIES = {
     ],
     "sensors/tracker/control": [_j({"op": "set", "noise": [1e200, 1e200]})],
     "estimator/state": [DEEP_JSON],
+    "recorder/control": [
+        _j({"op": "start", "name": "../../outside"}),
+        _j({"op": "split", "now": True}),
+        with_deep({"op": "start"}, "name", packed=False),
+    ],
 }
 
 
@@ -132,16 +137,17 @@ def generated(rng: np.random.Generator, kind: str) -> bytes:
     return msgpack.packb(body)
 
 
-def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
+def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request, tmp_path):
     stack = LocalStack("hx" + str(abs(hash(request.node.nodeid)) % 10**6), quiet=True)
     try:
         stack.start("router")
+        stack.start("recorder", "--folder", str(tmp_path), "--path", str(tmp_path / "h.mcap"))
         stack.start("sim", "--scene", "beam", "--mode", "lockstep")
         stack.start("tracker", "--scene", "beam")
         stack.start("estimator", "--scene", "beam")
         stack.start("controller", "--scene", "beam")
         stack.connect()
-        stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=60)
+        stack.wait_alive("sim", "tracker", "estimator", "controller", "recorder", timeout=60)
         wait_for(lambda: controller(stack)["features"] is not None, 60, "the loop running")
 
         sent = {}
@@ -195,6 +201,14 @@ def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request):
         assert all(np.isfinite(estimator(stack)["jacobian"]).ravel())
         gains = controller(stack)["gains"]
         assert gains["gain"] <= 2.0 and gains["damping"] <= 1e3
+        # The recorder kept it all (the junk raw, without a view), in its folder only,
+        # and its file reads back whole.
+        ok, rec = stack.query("recorder/control?format=json", json.dumps({"op": "stop"}))
+        assert ok and rec["undecodable"] > 100 and rec["files"] == [str(tmp_path / "h.mcap")], rec
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["h.mcap"]
+        from sensorimotor.recording import mcapfile
+
+        assert mcapfile.read(tmp_path / "h.mcap").truncated is None
     finally:
         stack.close()
 

@@ -29,6 +29,7 @@ pytestmark = pytest.mark.system
 
 docker = pytest.importorskip("docker", reason="the docker SDK is not installed")
 IMAGE = os.environ.get("SENSORIMOTOR_IMAGE", "sensorimotor:latest")
+ALL_PROFILES = ("--profile", "alt", "--profile", "record")
 
 
 def engine():
@@ -41,7 +42,7 @@ def engine():
 
 
 class Stack:
-    def __init__(self, client):
+    def __init__(self, client, recordings=None):
         self.client = client
         self.project = "smsys" + uuid.uuid4().hex[:8]
         self.port = free_port()
@@ -49,6 +50,10 @@ class Stack:
         self.env = dict(
             os.environ, ROUTER_PORT=str(self.port), SCENE="beam", SENSORIMOTOR_IMAGE=IMAGE
         )
+        #: the recorder's folder on the host (None: the stack runs without it)
+        self.recordings = recordings
+        if recordings is not None:
+            self.env["RECORD_DIR"] = str(recordings)
         self.bus = Procs("robot")
         self.bus.endpoint = f"tcp/127.0.0.1:{self.port}"
 
@@ -97,27 +102,28 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
-def stack():
+def stack(tmp_path_factory):
     client = engine()
     try:
         client.images.get(IMAGE)
     except docker.errors.ImageNotFound:
         subprocess.run([str(ROOT / "deploy" / "offline-images.sh")], cwd=ROOT, check=True)
-    with running(Stack(client)) as s:
+    with running(Stack(client, tmp_path_factory.mktemp("recordings"))) as s:
         yield s
 
 
 @contextlib.contextmanager
 def running(s: Stack):
-    """``s`` up, its bus client connected; down (volumes, every profile) afterwards."""
+    """``s`` up (with the recorder when it has a folder), its bus client connected; down
+    (volumes, every profile) afterwards."""
     try:
-        s.up()
+        s.up(profile="record" if s.recordings is not None else None)
         s.bus.connect(timeout=30)
         yield s
     finally:
         if s.bus.client is not None:
             s.bus.client.close()
-        s.run("--profile", "alt", "down", "-v", "--remove-orphans", check=False)
+        s.run(*ALL_PROFILES, "down", "-v", "--remove-orphans", check=False)
 
 
 def controller(s):
@@ -138,7 +144,7 @@ def converged(s, timeout=90.0, fraction=0.05):
 
 def test_every_service_is_healthy(stack):
     names = {c.labels["com.docker.compose.service"] for c in stack.containers()}
-    assert names == {"router", "sim", "camera", "estimator", "controller"}
+    assert names == {"router", "sim", "camera", "estimator", "controller", "recorder"}
     assert all(c.attrs["State"]["Health"]["Status"] == "healthy" for c in stack.containers())
 
 
@@ -151,6 +157,27 @@ def test_a_json_target_from_the_host_is_reached(stack):
     stack.bus.client.put(stack.bus.key("controller/target"), json.dumps({"target": [-5.0, -0.2]}))
     converged(stack)
     assert controller(stack)["target"] == [-5.0, -0.2]
+
+
+def test_the_recording_of_the_run_so_far_opens_and_replays_to_the_live_estimator(stack):
+    """The recorder has recorded since `up`: stopped from the host, its file (in the
+    bind-mounted folder) opens, holds every stream, and replays through the live
+    estimator's code to its published Jacobians."""
+    from sensorimotor.recording import mcapfile, replay
+
+    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "stop"}))
+    assert ok, out
+    (path,) = [stack.recordings / os.path.basename(f) for f in out["files"]]
+    info = mcapfile.info(path)
+    assert info["truncated"] is None and info["metadata"]["scene"] == "beam"
+    for topic in ("robot/state", "sensors/camera/features", "estimator/jacobian", "sim/jacobian"):
+        assert info["channels"].get(topic, 0) > 20, (topic, info["channels"])
+    contents = mcapfile.read(path)
+    live = replay.live_of(contents)
+    res = replay.replay_method(contents, live, live.method)
+    assert res.live_compared >= 100 and res.live_match <= 1e-9, res.summary()
+    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "start"}))
+    assert ok, out
 
 
 def test_the_estimators_state_is_queried_from_the_host(stack):
@@ -255,7 +282,7 @@ def test_a_network_cut_of_the_controller_holds_the_robot_and_reconnecting_resume
 
 
 def test_down_cleans_up(stack):
-    stack.run("--profile", "alt", "down", "-v", "--remove-orphans")
+    stack.run(*ALL_PROFILES, "down", "-v", "--remove-orphans")
     assert not stack.containers(all=True)
     labels = [f"com.docker.compose.project={stack.project}"]
     assert not stack.client.networks.list(filters={"label": labels})

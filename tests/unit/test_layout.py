@@ -26,6 +26,7 @@ PURE = [
     "config.py",
     "defaults.py",
     "arrays.py",
+    "recording",
     "problems.py",
 ]
 

@@ -64,24 +64,27 @@ class Endpoints:
                 except queue.Empty:
                     pass
 
-    def _sink(self, tag: str, into) -> Callable[[Any], None]:
+    def _sink(self, tag: str, into, stamped: bool = False) -> Callable[[Any], None]:
         """The callback: (tag, item) onto the shared queue, or onto ``into``, a bounded
-        queue of the service's own (the sim waits on its commands alone)."""
+        queue of the service's own (the sim waits on its commands alone); ``stamped``:
+        the item is (wall time of arrival in ns, item), for the recorder."""
         q = self.queue if into is None else into
+        if stamped:
+            return lambda item: self._put(q, (tag, (time.time_ns(), item)))
         return lambda item: self._put(q, (tag, item))
 
-    def subscribe(self, key: str, tag: str, into=None) -> None:
-        self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into)))
+    def subscribe(self, key: str, tag: str, into=None, stamped: bool = False) -> None:
+        self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into, stamped)))
 
     def queryable(self, key: str, tag: str, into=None) -> None:
         self._declared.append(self.session.declare_queryable(key, self._sink(tag, into)))
 
-    def liveliness(self, key: str, tag: str, history: bool = True) -> None:
+    def liveliness(self, key: str, tag: str, history: bool = True, stamped: bool = False) -> None:
         """Liveliness changes under ``key`` (a wildcard): samples whose kind is PUT (alive)
         or DELETE (gone); with ``history``, the tokens alive now arrive first."""
         self._declared.append(
             self.session.liveliness().declare_subscriber(
-                key, lambda sample: self._put(self.queue, (tag, sample)), history=history
+                key, self._sink(tag, None, stamped), history=history
             )
         )
 
