@@ -4,6 +4,7 @@
 #   SCENE=ultrasound docker compose --profile ultrasound up
 #   docker compose stop camera && docker compose --profile alt up -d tracker   # swap
 #   docker compose --profile record up     # and record the run (./recordings/*.mcap)
+#   docker compose --profile viz up        # and the live view: Foxglove on ws://localhost:8765
 #
 # It reads SCENE (beam), METHOD (kalman), MODE (realtime), ROBOT (robot), ROUTER_PORT
 # (7447), SENSORIMOTOR_IMAGE and BASE_IMAGE from the environment or an .env file; every
@@ -114,6 +115,17 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "sensorimotor.transport.health", "recorder"]
+
+  viz:
+    <<: *service
+    # The live view for the Foxglove app: ws://localhost:8765 (loopback only)
+    command: ["python", "-m", "services.viz.main", "--host", "0.0.0.0", "--port", "8765"]
+    profiles: [viz]
+    ports:
+      - "127.0.0.1:${VIZ_PORT:-8765}:8765"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "python", "-m", "sensorimotor.transport.health", "viz"]
 
   estimator:
     <<: *service

@@ -26,17 +26,16 @@ import time
 from pathlib import Path
 from typing import Any, ClassVar
 
-import zenoh
-
 from sensorimotor import config, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import check_request
 from sensorimotor.recording import mcapfile
-from sensorimotor.recording.recorder import SAMPLED, Recording, open_recording
+from sensorimotor.recording.recorder import Recording, Sampler, open_recording, sampled_every
 from sensorimotor.scenes import SCENES
 from sensorimotor.transport.bus import run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.tap import Tap
 
 log = logging.getLogger("recorder")
 #: A recording's name in the folder: no separator, no leading dot (so no "..").
@@ -96,7 +95,7 @@ class RecorderSettings:
 Settings = RecorderSettings
 
 
-class RecorderService:
+class RecorderService(Tap):
     #: The ops of ``recorder/control`` and the fields each takes.
     OPS: ClassVar[dict[str, tuple[str, ...]]] = {
         "start": ("name",),
@@ -107,23 +106,18 @@ class RecorderService:
 
     def __init__(self, settings: RecorderSettings, session):
         self.settings = settings
-        self.keys = Keys(settings.bus.robot)
-        self.ep = Endpoints(session, maxsize=20000)
+        super().__init__(
+            Keys(settings.bus.robot),
+            Endpoints(session, maxsize=20000),
+            Sampler(sampled_every(settings)),
+        )
         self.recording: Recording | None = None
         self.finished: list[str] = []  # files of recordings stopped
-        self.refused = 0  # bus items that could not be recorded (a bad key)
-        self._due = dict.fromkeys(SAMPLED, 0.0)
-        self._every = {
-            "sim/jacobian": settings.truth_every,
-            "controller/state": settings.controller_every,
-            "estimator/state": settings.estimator_every,
-        }
         self._started_wall: float | None = None
 
     def declare(self) -> None:
         k = self.keys
-        self.ep.subscribe(k.everything, "bus", stamped=True)
-        self.ep.liveliness(k.all_alive, "alive", stamped=True)
+        self.declare_tap()
         if self.settings.control:
             self.ep.queryable(k.recorder_control, "control")
             self.ep.token(k.alive("recorder"))
@@ -166,7 +160,7 @@ class RecorderService:
         except OSError as exc:
             raise ValueError(f"name: cannot write {target}: {exc}") from exc
         self._started_wall = time.monotonic()
-        self._due = dict.fromkeys(SAMPLED, 0.0)  # sample each at once
+        self.sampler.restart()  # sample each at once
         # every sensor's announcement, now (the liveliness history re-arrives only at
         # declaration; ask again on each start)
         self.ep.get(self.keys.all_info, "reply", context="info")
@@ -212,78 +206,42 @@ class RecorderService:
         return self.status()
 
     # ------------------------------------------------------------------ inputs
-    def on_bus(self, item) -> None:
-        log_ns, sample = item
-        if self.recording is None:
-            return
-        try:
-            topic = self.keys.relative(sample.key_expr)
-        except ValueError:
-            self.refused += 1
-            return
-        if sample.kind != zenoh.SampleKind.PUT:
-            return  # (a delete carries nothing to replay)
-        self.recording.message(topic, sample.payload.to_bytes(), log_ns)
+    def on_put(self, topic: str, payload: bytes, log_ns: int) -> None:
+        if self.recording is not None:
+            self.recording.message(topic, payload, log_ns)
 
-    def on_alive(self, item) -> None:
-        log_ns, sample = item
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
-        alive = sample.kind == zenoh.SampleKind.PUT
+    def on_alive(self, name: str, alive: bool, log_ns: int) -> None:
         if self.recording is not None:
             self.recording.alive(name, alive, log_ns)
-        if alive and name not in ("router", "sim", "estimator", "controller", "recorder"):
-            try:
-                self.ep.get(self.keys.sensor_info(name), "reply", context="info")
-            except ValueError:
-                self.refused += 1
+        if alive:
+            self.ask_info(name)
 
-    def on_reply(self, item) -> None:
-        _, reply = item
-        if self.recording is None or reply.ok is None:
+    def on_reply(self, topic: str, payload: bytes, log_ns: int) -> None:
+        if self.recording is not None:
+            self.recording.reply(topic, payload, log_ns)
+
+    def on_other(self, tag: str, item) -> None:
+        if tag == "control":
+            answer(
+                item,
+                self.keys.recorder_control,
+                lambda q=item: self.control(request_of(q)),
+                log,
+            )
+
+    def tick(self) -> None:
+        if self.recording is None:
             return
+        super().tick()  # the sampled replies
         try:
-            topic = self.keys.relative(reply.ok.key_expr)
-        except ValueError:
-            self.refused += 1
-            return
-        self.recording.reply(topic, reply.ok.payload.to_bytes(), time.time_ns())
-
-    def sample(self) -> None:
-        """Ask for each sampled reply that is due."""
-        now = time.monotonic()
-        for rel, every in self._every.items():
-            if every and now >= self._due[rel]:
-                self._due[rel] = now + every
-                self.ep.get(f"{self.keys.prefix}/{rel}", "reply", context=rel, timeout=2.0)
-
-    # -------------------------------------------------------------------- loop
-    def run(self, stop) -> None:
-        while not stop.is_set():
-            for tag, item in self.ep.drain(timeout=0.05):
-                if tag == "bus":
-                    self.on_bus(item)
-                elif tag == "alive":
-                    self.on_alive(item)
-                elif tag == "reply":
-                    self.on_reply(item)
-                elif tag == "control":
-                    answer(
-                        item,
-                        self.keys.recorder_control,
-                        lambda q=item: self.control(request_of(q)),
-                        log,
-                    )
-            if self.recording is not None:
-                self.sample()
-                try:
-                    if self.recording.sink.tick():
-                        log.info("rotated to %s", self.recording.sink.current)
-                except OSError as exc:  # a full disk: stop, keep what was written
-                    log.error("recording: %s; stopping", exc)
-                    try:
-                        self.stop()
-                    except OSError:
-                        self.recording = None
+            if self.recording.sink.tick():
+                log.info("rotated to %s", self.recording.sink.current)
+        except OSError as exc:  # a full disk: stop, keep what was written
+            log.error("recording: %s; stopping", exc)
+            try:
+                self.stop()
+            except OSError:
+                self.recording = None
 
     def describe(self) -> str:
         s = self.settings

@@ -337,6 +337,10 @@ def cmd_up(a: argparse.Namespace) -> int:
             return 2
         wanted = ["recorder", *(s for s in wanted if s != "recorder")]
         per_service["recorder"] = ["--path", str(Path(a.record).resolve())]
+    if a.viz is not None:
+        if "viz" not in wanted:
+            wanted.append("viz")
+        per_service.setdefault("viz", []).extend(["--port", str(a.viz)])
     try:
         import importlib
 
@@ -898,6 +902,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--record",
         metavar="PATH",
         help="record the run to this MCAP file (the recorder service, from the start)",
+    )
+    up.add_argument(
+        "--viz",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="the live view for the Foxglove app on ws://127.0.0.1:PORT (default 8765)",
     )
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
     up.add_argument(

@@ -15,8 +15,42 @@ from sensorimotor.recording import mcapfile, views
 #: Channels one recording opens at most: a client inventing keys (a new sensor id per
 #: message) cannot grow the file's channel table, or the recorder, without bound.
 MAX_CHANNELS = 256
-#: Replies the recorder samples by query, and the view each one feeds.
+#: Replies the recorder (and the live view) sample by query, and the view each feeds.
 SAMPLED = ("sim/jacobian", "controller/state", "estimator/state")
+
+
+def sampled_every(s) -> dict[str, float]:
+    """The periods of the sampled replies, from settings with ``truth_every``,
+    ``controller_every`` and ``estimator_every`` (the recorder's, the live view's)."""
+    return {
+        "sim/jacobian": s.truth_every,
+        "controller/state": s.controller_every,
+        "estimator/state": s.estimator_every,
+    }
+
+
+class Sampler:
+    """When each sampled reply is due: ``every`` maps a key of :data:`SAMPLED` to its
+    period in s (0: never).  :meth:`due` returns the keys to ask now."""
+
+    def __init__(self, every: dict[str, float], clock=None):
+        import time
+
+        self.every = {k: float(v) for k, v in every.items() if v}
+        self.clock = clock or time.monotonic
+        self.restart()
+
+    def restart(self) -> None:
+        """Everything due at once (a recording that starts asks for each straight away)."""
+        self._next = dict.fromkeys(self.every, float("-inf"))
+
+    def due(self) -> list[str]:
+        now, out = self.clock(), []
+        for key, period in self.every.items():
+            if now >= self._next[key]:
+                self._next[key] = now + period
+                out.append(key)
+        return out
 
 
 class Recording:
