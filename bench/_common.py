@@ -63,3 +63,23 @@ def quick_arguments(doc: str, seeds: int = 5, quick_seeds: int = 2):
     ap.add_argument("--quick", action="store_true", help="fewer seeds and steps (a smoke run)")
     a = ap.parse_args()
     return a.quick, range(quick_seeds if a.quick else seeds)
+
+
+def lockstep_rate(stack, seconds: float, warmup: float = 3.0) -> float:
+    """Lockstep cycles per second of a running stack (a LocalStack, connected): the
+    robot states' sequence numbers a subscriber sees over ``seconds``, after ``warmup``."""
+    import msgpack
+
+    seqs: list[tuple[float, int]] = []
+    sub = stack.client.declare_subscriber(
+        stack.key("robot/state"),
+        lambda s: seqs.append((time.monotonic(), msgpack.unpackb(bytes(s.payload))["seq"])),
+    )
+    try:
+        time.sleep(warmup)
+        seqs.clear()
+        time.sleep(seconds)
+    finally:
+        sub.undeclare()
+    (t0, s0), (t1, s1) = seqs[0], seqs[-1]
+    return (s1 - s0) / (t1 - t0)

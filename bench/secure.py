@@ -22,13 +22,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-import msgpack
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import progress, table, write
+from _common import lockstep_rate, progress, table, write
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
@@ -47,17 +44,7 @@ def cycle_rate(secure: Path | None, seconds: float, warmup: float = 3.0) -> floa
             stack.start(name, "--scene", "planar")
         stack.connect(timeout=30)
         stack.wait_alive(*SERVICES, timeout=60)
-        seqs: list[tuple[float, int]] = []
-        sub = stack.client.declare_subscriber(
-            stack.key("robot/state"),
-            lambda s: seqs.append((time.monotonic(), msgpack.unpackb(bytes(s.payload))["seq"])),
-        )
-        time.sleep(warmup)
-        seqs.clear()
-        time.sleep(seconds)
-        sub.undeclare()
-        (t0, s0), (t1, s1) = seqs[0], seqs[-1]
-        return (s1 - s0) / (t1 - t0)
+        return lockstep_rate(stack, seconds, warmup)
     finally:
         stack.close()
 
