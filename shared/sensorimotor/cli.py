@@ -681,29 +681,35 @@ def cmd_hz(a) -> int:
 
 
 def cmd_schemas(a) -> int:
-    """Write (or ``--check``) the JSON Schema of every message kind in ``--out``."""
+    """Write (or ``--check``) the JSON Schema of every message kind in ``--out``, and of
+    every queryable's reply in ``--out``/replies."""
     import json
 
     from sensorimotor.messages import SCHEMAS, json_schema
+    from sensorimotor.replies import REPLIES, reply_schema
 
     out = Path(a.out)
+    files = {out / f"{kind}.schema.json": json_schema(kind) for kind in SCHEMAS}
+    for key in REPLIES:
+        name = key.replace("/", ".").replace("<sensor>", "sensor")
+        files[out / "replies" / f"{name}.schema.json"] = reply_schema(key)
     stale = []
-    for kind in SCHEMAS:
-        path = out / f"{kind}.schema.json"
-        text = json.dumps(json_schema(kind), indent=2, ensure_ascii=False) + "\n"
+    for path, schema in files.items():
+        text = json.dumps(schema, indent=2, ensure_ascii=False) + "\n"
         if a.check:
             if not path.is_file() or path.read_text() != text:
                 stale.append(str(path))
         else:
-            out.mkdir(parents=True, exist_ok=True)
+            path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(text)
     if stale:
         print(
-            f"sensorimotor schemas: not what messages.py says: {', '.join(stale)}", file=sys.stderr
+            f"sensorimotor schemas: not what messages.py and replies.py say: {', '.join(stale)}",
+            file=sys.stderr,
         )
         return 1
     if not a.check:
-        print(f"wrote {len(SCHEMAS)} schemas in {out}")
+        print(f"wrote {len(files)} schemas in {out}")
     return 0
 
 
@@ -981,7 +987,9 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_arguments(hz)
     hz.set_defaults(func=cmd_hz)
 
-    sc = sub.add_parser("schemas", help="write the JSON Schema of every message kind")
+    sc = sub.add_parser(
+        "schemas", help="write the JSON Schema of every message kind and queryable reply"
+    )
     sc.add_argument("--out", default="docs/schemas", help="folder (default docs/schemas)")
     sc.add_argument("--check", action="store_true", help="exit 1 unless they are up to date")
     sc.set_defaults(func=cmd_schemas)

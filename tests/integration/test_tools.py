@@ -136,3 +136,40 @@ def test_swap_without_a_compose_stack_says_so_and_starts_nothing():
     assert "no running compose container for 'camera'" in out.stderr
     after = subprocess.run([*compose, "ps", "-q"], cwd=ROOT, capture_output=True, text=True)
     assert not after.stdout.strip()  # nothing was started
+
+
+def test_every_queryable_answers_what_its_schema_says(procs, tmp_path):
+    """The stack's real replies, each checked against docs/schemas/replies (from
+    sensorimotor.replies), and each key's refusal in the one error shape."""
+    from sensorimotor.replies import REPLIES, problems
+
+    procs.start("recorder", "--scene", "planar", "--folder", str(tmp_path), "--no-autostart")
+    procs.start("sim", "--scene", "planar", "--mode", "lockstep")
+    for name in ("tracker", "estimator", "controller"):
+        procs.start(name, "--scene", "planar")
+    procs.connect()
+    procs.wait_alive("sim", "tracker", "estimator", "controller", "recorder", timeout=60)
+    wait_for(lambda: procs.query("estimator/state?format=json")[1]["updates"] > 5, 60, "updates")
+    asks = {
+        "estimator/state": None,
+        "estimator/control": {"op": "reset"},
+        "controller/state": None,
+        "controller/control": {"gain": 0.3},
+        "controller/target": None,
+        "sim/jacobian": None,
+        "sim/control": {"op": "status"},
+        "sensors/<sensor>/info": None,
+        "sensors/<sensor>/control": {"op": "set", "noise": [0.5, 0.5]},
+        "recorder/control": {"op": "status"},
+    }
+    assert set(asks) | {"up/state"} == set(REPLIES)  # (up/state: tests/integration/test_up.py)
+    for key, body in asks.items():
+        real = key.replace("<sensor>", "tracker")
+        payload = None if body is None else json.dumps(body)
+        ok, reply = procs.query(real + "?format=json", payload)
+        assert ok, (key, reply)
+        assert problems(key, reply) == [], (key, problems(key, reply))
+        if not key.endswith("/control"):
+            continue  # (a read: what a request carries is not looked at, or sets y*)
+        ok, refused = procs.query(real + "?format=json", json.dumps({"op": "nonsense"}))
+        assert not ok and set(refused) == {"ok", "error"} and refused["ok"] is False, refused

@@ -252,6 +252,9 @@ def test_up_restarts_a_service_and_the_router_that_die(port):
             assert alive(endpoint, "rs", expected, timeout=40) == expected
         # up/state (and so `sensorimotor status`) says who was restarted and why
         board = _up_state(endpoint, "rs")
+        from sensorimotor.replies import problems
+
+        assert problems("up/state", board) == []
         for name in ("estimator", "router"):
             sv = board["services"][name]
             assert sv["restarts"] == 1 and sv["last_exit"] == -9 and sv["running"], board
