@@ -185,7 +185,7 @@ class VizService(Tap):
     # --------------------------------------------------------------- inputs
     def on_put(self, topic: str, payload: bytes, log_ns: int) -> None:
         kind = views.message_kind(topic)
-        if kind is None:
+        if kind not in views.VIEWED and not (kind == "world_state" and self._camera is not None):
             return
         try:
             msg = decode(kind, payload)

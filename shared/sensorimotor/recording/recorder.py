@@ -98,7 +98,7 @@ class Recording:
             return
         kind = views.message_kind(topic)
         msg = None
-        if kind is not None:
+        if kind in views.VIEWED:
             try:
                 msg = decode(kind, payload)
             except INPUT_ERRORS:

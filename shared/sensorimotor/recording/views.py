@@ -17,6 +17,7 @@ view/events                        liveliness, estimator events, controller stat
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -118,6 +119,11 @@ def view_kind(topic: str) -> str | None:
     }.get(rest)
 
 
+#: The message kinds that have a view (the recorder decodes only these: a world state,
+#: the largest message, has none).
+VIEWED = frozenset({"features", "robot_state", "command", "jacobian"})
+
+
 def message_kind(topic: str) -> str | None:
     """The message kind of a raw topic (the key relative to the robot's prefix)."""
     if topic.startswith("sensors/") and topic.endswith("/features") and topic.count("/") == 2:
@@ -158,18 +164,26 @@ def matrix(rows, cols, A) -> dict[str, float | None]:
     return {f"{r}/{c}": _num(A[i, j]) for i, r in enumerate(rows) for j, c in enumerate(cols)}
 
 
-def jacobian_error(est_rows, est_cols, A_est, true_rows, true_cols, A_true) -> float | None:
-    """‖Â − A‖_F / ‖A‖_F over the rows and columns both name; None if they share none."""
+@functools.lru_cache(maxsize=64)
+def _shared(est_rows: tuple, est_cols: tuple, true_rows: tuple, true_cols: tuple):
+    """The index arrays of the rows and columns two Jacobians both name (None: none)."""
     rows = [r for r in est_rows if r in true_rows]
     cols = [c for c in est_cols if c in true_cols]
     if not rows or not cols:
         return None
-    E = np.asarray(A_est, dtype=float)[
-        np.ix_([est_rows.index(r) for r in rows], [est_cols.index(c) for c in cols])
-    ]
-    T = np.asarray(A_true, dtype=float)[
-        np.ix_([true_rows.index(r) for r in rows], [true_cols.index(c) for c in cols])
-    ]
+    return (
+        np.ix_([est_rows.index(r) for r in rows], [est_cols.index(c) for c in cols]),
+        np.ix_([true_rows.index(r) for r in rows], [true_cols.index(c) for c in cols]),
+    )
+
+
+def jacobian_error(est_rows, est_cols, A_est, true_rows, true_cols, A_true) -> float | None:
+    """‖Â − A‖_F / ‖A‖_F over the rows and columns both name; None if they share none."""
+    shared = _shared(tuple(est_rows), tuple(est_cols), tuple(true_rows), tuple(true_cols))
+    if shared is None:
+        return None
+    E = np.asarray(A_est, dtype=float)[shared[0]]
+    T = np.asarray(A_true, dtype=float)[shared[1]]
     norm = float(np.linalg.norm(T))
     if not norm or not np.isfinite(E).all():
         return None
