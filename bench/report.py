@@ -64,6 +64,11 @@ BENCHMARKS = {
         "the ultrasound's tissue stiffness from the structure-based model over Zenoh, "
         "against the sim's truth, at nominal and doubled",
     ),
+    "recording": (
+        "python bench/recording.py",
+        "the recorder's cost on the lockstep cycle rate and its CPU, a recording's size "
+        "per minute, and the replay's speed",
+    ),
     "flood": (
         "python bench/flood.py",
         "every service's memory under a 20 s flood of every key and queryable, and the "
