@@ -176,6 +176,11 @@ def test_the_recording_of_the_run_so_far_opens_and_replays_to_the_live_estimator
     live = replay.live_of(contents)
     res = replay.replay_method(contents, live, live.method)
     assert res.live_compared >= 100 and res.live_match <= 1e-9, res.summary()
+    from sensorimotor.recording import report
+
+    out = report.write(path, stack.recordings / "report", ["broyden"])
+    assert out["figures"] == ["error.png", "action.png", "jacobian.png", "nis.png"]
+    assert all((stack.recordings / "report" / f).stat().st_size > 10_000 for f in out["figures"])
     ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "start"}))
     assert ok, out
 

@@ -84,6 +84,17 @@ def test_messages_read_back_exactly_with_their_topics_times_and_schemas(tmp_path
     info = mcapfile.info(path)
     assert info["channels"] == {"robot/state": 50, "controller/state": 50}
     assert info["duration"] == pytest.approx(49e-3 + 1e-9)
+    # what `mcap info` and Foxglove read: the summary at the end, and its statistics
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 100
+    assert {c.topic: c.message_encoding for c in summary.channels.values()} == {
+        "robot/state": "msgpack",
+        "controller/state": "msgpack",
+    }
+    assert [s.encoding for s in summary.schemas.values()] == ["jsonschema"]
 
 
 def test_rotation_by_size_and_by_time_and_split_keep_every_message_in_order(tmp_path):
