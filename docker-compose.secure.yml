@@ -9,8 +9,8 @@
 #
 # (Debian's docker-compose 1.29: the same with `docker-compose`.)  Each container gets its
 # own identity's files as Docker secrets under /run/secrets; SECRETS picks the folder
-# (default deploy/secure/secrets).  Add `--profile ultrasound` or `--profile alt` as
-# without it.
+# (default deploy/secure/secrets).  Add `--profile ultrasound`, `alt`, `record` or `viz`
+# as without it.
 
 x-secure: &secure
   SENSORIMOTOR_BUS_CONNECT: '["tls/router:7447"]'
@@ -47,6 +47,12 @@ services:
   controller:
     environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/controller.json5}
     secrets: [ca.pem, controller.pem, controller.key, controller.json5]
+  recorder:
+    environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/recorder.json5}
+    secrets: [ca.pem, recorder.pem, recorder.key, recorder.json5]
+  viz:
+    environment: {<<: *secure, ZENOH_CONFIG: /run/secrets/viz.json5}
+    secrets: [ca.pem, viz.pem, viz.key, viz.json5]
 
 secrets:
   ca.pem: {file: "${SECRETS:-./deploy/secure/secrets}/ca.pem"}
@@ -75,6 +81,12 @@ secrets:
   controller.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/controller.json5"}
   controller.pem: {file: "${SECRETS:-./deploy/secure/secrets}/controller.pem"}
   controller.key: {file: "${SECRETS:-./deploy/secure/secrets}/controller.key"}
+  recorder.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/recorder.json5"}
+  recorder.pem: {file: "${SECRETS:-./deploy/secure/secrets}/recorder.pem"}
+  recorder.key: {file: "${SECRETS:-./deploy/secure/secrets}/recorder.key"}
+  viz.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/viz.json5"}
+  viz.pem: {file: "${SECRETS:-./deploy/secure/secrets}/viz.pem"}
+  viz.key: {file: "${SECRETS:-./deploy/secure/secrets}/viz.key"}
   observer.json5: {file: "${SECRETS:-./deploy/secure/secrets}/docker/observer.json5"}
   observer.pem: {file: "${SECRETS:-./deploy/secure/secrets}/observer.pem"}
   observer.key: {file: "${SECRETS:-./deploy/secure/secrets}/observer.key"}

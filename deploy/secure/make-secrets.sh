@@ -8,7 +8,7 @@
 # OUT defaults to deploy/secure/secrets (git-ignored).  It writes there:
 #   ca.pem, ca.key                 the CA (keep ca.key off the robot)
 #   <identity>.pem, <identity>.key one per identity: router sim camera tracker force
-#                                  ultrasound estimator controller recorder operator observer
+#                                  ultrasound estimator controller recorder viz operator observer
 #   users.txt, router.json5        the router's dictionary and configuration
 #   <identity>.json5               each client's configuration (its password inside)
 #   docker/*.json5                 the same, naming the files under /run/secrets

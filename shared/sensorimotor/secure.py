@@ -55,6 +55,7 @@ IDENTITIES = (
     "estimator",
     "controller",
     "recorder",
+    "viz",
     "operator",
     "observer",
 )
@@ -108,6 +109,8 @@ def _rights(identity: str) -> dict[str, list[str]]:
             "declare_queryable": ["recorder/control"],
             "liveliness_token": ["alive/recorder"],
         }
+    if identity == "viz":  # (a viewer: it reads, and asks the state queryables)
+        return {"liveliness_token": ["alive/viz"]}
     if identity == "operator":
         # (``sensorimotor up`` runs as the operator and serves up/state)
         return {
