@@ -122,6 +122,13 @@ class Loop:
         """:func:`steps_to_within` of this loop's errors."""
         return steps_to_within(self.errors, start, fraction, window, floor)
 
+    def restart(self) -> None:
+        """The sim restarts at home, as a restarted sim service does (its states numbered
+        from 0 again, its time from 0): the estimator keeps what it learned and drops its
+        pairing (Fusion's sim restart), the sensors measure the new state at once."""
+        self.scene.reset()
+        self.seq = 0
+
     def swap(self, old: str, kind: str, spec: SensorSpec | None = None, **options) -> None:
         """Stop sensor ``old`` (its liveliness goes, as when its service stops) and start a
         ``kind`` sensor in its place."""
