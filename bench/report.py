@@ -50,6 +50,11 @@ BENCHMARKS = {
         "python bench/memory.py",
         "the distributed units' memory on the beam: a tour of three regions and back",
     ),
+    "memory_zenoh": (
+        "python bench/memory_zenoh.py",
+        "the same tour over Zenoh from a plain client, every service a process, measured "
+        "from a recording of each run",
+    ),
     "closed_loop": (
         "python bench/closed_loop.py",
         "over Zenoh, every service a process: cycles/s, features→command latency, steps",

@@ -113,6 +113,7 @@ class Result:
     live_note: str | None = None
     seconds: float = 0.0  # wall time of this replay
     rejected: int = 0
+    fusion: Any = None  # the replayed estimator, as the recording left it
 
     def summary(self) -> dict[str, Any]:
         e = np.array([v for _, v in self.errors]) if self.errors else np.array([np.nan])
@@ -321,6 +322,7 @@ def replay_method(
             )
             res.live_note = f"{res.live_note}; {missing}" if res.live_note else missing
     res.seconds = time.perf_counter() - wall
+    res.fusion = fusion
     return res
 
 

@@ -1,0 +1,214 @@
+"""The distributed units' memory on the beam over Zenoh, every service its own process,
+measured from a recording of each run (the recorder, then offline).
+
+    python bench/memory_zenoh.py [--quick]
+
+The tour of bench/memory.py from a plain client: for each method a fresh lockstep beam
+stack (sim, tracker, estimator, controller, and the recorder), targets A, B, C put on
+``controller/target`` one after the other (each until the controller says converged),
+then the sim stopped, A put, and the sim started again (at home: the estimator keeps
+its model, as after any sim restart), so that the return is the first visit's own leg.
+From the recording:
+
+- steps per leg: robot states from the put until the scaled error ‖(y − y*)/s‖ of the
+  tracker's features is within 5% of the leg's first (median of 5), as in process;
+- the error of the Jacobian held for A when the return starts: the recording replayed
+  through the live estimator's own code (it reproduces the live Jacobians exactly) up
+  to the return's put, then the estimate at x_A (the units' own there; the global
+  methods' current one) against the sim's sampled truth at the end of the first visit;
+  "replay = live" counts the runs whose replay gave the live Jacobians exactly (around
+  the sim's restart, the new sim's first states and the tracker's last features of the
+  old one can reach the estimator and the recorder in different orders).
+
+Writes bench/results/memory_zenoh.json.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import progress, table, write
+from memory import REGIONS, relative_error
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "shared"))
+from sensorimotor.logic.loop import steps_to_within  # noqa: E402
+from sensorimotor.messages import decode, decode_any  # noqa: E402
+from sensorimotor.recording import mcapfile, replay  # noqa: E402
+from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
+
+METHODS = ("distributed", "broyden", "kalman")
+LEG_TIMEOUT = 60.0
+
+
+def controller(stack) -> dict:
+    ok, st = stack.query("controller/state?format=json", timeout=5.0)
+    return st if ok else {}
+
+
+def run_tour(method: str, path: Path, steps: int) -> dict[str, float]:
+    """One method's tour; returns the recorder's log times (s) of each put."""
+    stack = LocalStack("mz" + method[:4], quiet=True)
+    puts = {}
+    try:
+        stack.start("router")
+        stack.start("recorder", "--folder", str(path.parent), "--path", str(path))
+        stack.connect(timeout=30)
+        stack.wait_alive("recorder", timeout=30)
+        stack.start("sim", "--scene", "beam", "--mode", "lockstep")
+        stack.start("tracker", "--scene", "beam")
+        stack.start("estimator", "--scene", "beam", "--method", method)
+        stack.start("controller", "--scene", "beam")
+        stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=90)
+        wait_for(lambda: controller(stack).get("features") is not None, 60, "the loop")
+        for k, region in enumerate(("A", "B", "C", "restart", "A")):
+            if region == "restart":
+                stack.stop("sim")
+                continue
+            target = list(REGIONS[region])
+            puts[f"{region}{k}"] = time.time()
+            stack.client.put(stack.key("controller/target"), json.dumps({"target": target}))
+            if "sim" not in stack.procs:
+                # the return: A is the target before the sim comes back at home (else the
+                # controller would drive it back to C first)
+                time.sleep(0.2)
+                stack.start("sim", "--scene", "beam", "--mode", "lockstep")
+                stack.wait_alive("sim", timeout=60)
+            time.sleep(0.5)
+            deadline = time.monotonic() + LEG_TIMEOUT
+            while controller(stack).get("status") != "converged":
+                if time.monotonic() > deadline:
+                    progress(f"{method}: {region} not converged in {LEG_TIMEOUT:.0f} s")
+                    break
+                time.sleep(0.2)
+            time.sleep(steps * 0.01)  # a little more, for the window of the count
+        stack.query("recorder/control", json.dumps({"op": "stop"}))
+    finally:
+        stack.close()
+    return puts
+
+
+def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
+    contents = mcapfile.read(path)
+    scale = None
+    states, feats, truth = [], [], []
+    for r in contents.records:
+        t = r.log_ns / 1e9
+        if r.topic == "robot/state":
+            m = decode("robot_state", r.data)
+            states.append((t, m.seq, m["x_target"]))
+        elif r.topic == "sensors/tracker/features":
+            m = decode("features", r.data)
+            if m["y"] is not None:
+                feats.append((t, m["y"]))
+        elif r.topic == "controller/state" and scale is None:
+            body = decode_any(r.data)
+            scale = np.asarray(body["error_scale"], dtype=float)
+        elif r.topic == "sim/jacobian":
+            truth.append((t, decode_any(r.data)))
+    order = list(puts)
+    legs = {}
+    for i, name in enumerate(order):
+        start, end = puts[name], puts[order[i + 1]] if i + 1 < len(order) else float("inf")
+        y_star = np.asarray(REGIONS[name[0]], dtype=float)
+        errors = [float(np.linalg.norm((y - y_star) / scale)) for t, y in feats if start <= t < end]
+        legs[name] = steps_to_within(errors, 0)
+    first, back = order[0], order[-1]
+    # x_A and the truth at the end of the first visit (the last ones before the next put)
+    x_a = [x for t, _, x in states if t < puts[order[1]]][-1]
+    true_a = [b for t, b in truth if t < puts[order[1]]][-1]
+    A_true = np.asarray(true_a["jacobian"], dtype=float)
+    # what the live estimator held for A when the return began: its own code, replayed
+    cut = mcapfile.Contents(
+        records=[r for r in contents.records if r.log_ns / 1e9 < puts[back]],
+        metadata=contents.metadata,
+    )
+    live = replay.live_of(contents)
+    res = replay.replay_method(cut, live, method)
+    f = res.fusion
+    if f.estimator.needs_x:
+        A = np.array(f.estimator.jacobian_at(x_a)) * f.fscale[:, None]
+    else:
+        A = f.jacobian()
+    return {
+        "method": method,
+        "steps": legs,
+        "first_visit": legs[first],
+        "return": legs[back],
+        "held_error_at_A": relative_error(A, A_true, f.fscale),
+        "replay_vs_live": res.live_match,
+        "replay_compared": res.live_compared,
+    }
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one run of each method")
+    ap.add_argument("--runs", type=int, default=3, help="runs of each method (3)")
+    a = ap.parse_args(argv)
+    runs_per = 1 if a.quick else a.runs
+    steps = 40
+    rows, runs = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for method in METHODS:
+            mine = []
+            for k in range(runs_per):
+                progress(f"{method}: the tour over Zenoh, run {k + 1}/{runs_per}")
+                path = Path(tmp) / f"{method}{k}.mcap"
+                mine.append(analyse(path, method, run_tour(method, path, steps)))
+            runs += mine
+
+            def med(key, mine=mine):
+                v = [r[key] for r in mine if r[key] is not None]
+                return float(np.median(v)) if v else None
+
+            exact = sum(
+                r["replay_vs_live"] is not None and r["replay_vs_live"] <= 1e-9 for r in mine
+            )
+            rows.append(
+                [
+                    method,
+                    med("first_visit"),
+                    med("return"),
+                    med("held_error_at_A"),
+                    f"{exact} of {len(mine)}",
+                ]
+            )
+    text = table(
+        f"beam over Zenoh (lockstep, tracker): the tour A → B → C → sim restart → A, "
+        f"{runs_per} runs each (medians)",
+        [
+            "method",
+            "steps, first visit to A",
+            "steps, return to A",
+            "error of Â held for A",
+            "replay = live",
+        ],
+        rows,
+    )
+    by = {r[0]: r for r in rows}
+    d = by["distributed"]
+    claims = {
+        "on the return the distributed units' Jacobian for A is nearer the truth than "
+        "Broyden's and Kalman's": d[3] < min(by["broyden"][3], by["kalman"][3]),
+        "the distributed units' return to A takes fewer steps than their first visit": (
+            d[1] is not None and d[2] is not None and d[2] < d[1]
+        ),
+    }
+    for k, v in claims.items():
+        print(f"  {k}: {'holds' if v else 'does NOT hold'}")
+    write("memory_zenoh", {"runs": runs, "tables": [text], "targets": claims})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
