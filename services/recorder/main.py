@@ -143,8 +143,10 @@ class RecorderService(Tap):
         if self.recording is not None:
             raise ValueError(f"start: already recording to {self.recording.sink.current}")
         target = Path(path) if path else self._file(name)
-        if target.exists():
+        if target.exists() and path is None and name is not None:
             raise ValueError(f"name: {target} exists; a recording never overwrites one")
+        # (at start-up, a file that exists, a restarted recorder's own, is carried on in
+        # its next free part, <stem>_NNNN.mcap: the sink never writes over a file)
         s = self.settings
         meta = {
             "robot": s.bus.robot,

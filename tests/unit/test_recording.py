@@ -370,3 +370,21 @@ def test_replay_compares_with_the_published_jacobians_and_finds_a_difference(tmp
             assert out.live_match == pytest.approx(1e-6, rel=1e-6)
         else:
             assert out.live_match == 0.0
+
+
+def test_a_recording_never_writes_over_a_file(tmp_path):
+    """A recorder restarted with the same path (``up --record``'s, after a crash) goes on
+    in the next free part; the first file is left as it was."""
+    path = tmp_path / "run.mcap"
+    first = _sink(path)
+    first.write("robot/state", _state(0, [0, 0]), mcapfile.MSGPACK, 0)
+    first.close()
+    before = path.read_bytes()
+    (tmp_path / "run_0001.mcap").write_bytes(b"someone else's")
+    again = _sink(path)
+    again.write("robot/state", _state(1, [0, 0]), mcapfile.MSGPACK, 1)
+    again.close()
+    assert path.read_bytes() == before
+    assert (tmp_path / "run_0001.mcap").read_bytes() == b"someone else's"
+    assert again.files == [str(tmp_path / "run_0002.mcap")]
+    assert [r.log_ns for r in mcapfile.read(tmp_path / "run_0002.mcap").records] == [1]

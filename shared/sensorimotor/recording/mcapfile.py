@@ -73,7 +73,8 @@ class _Direct:
     neither, so it is used as it is.)"""
 
     def __init__(self, path: Path):
-        self._f = open(path, "wb", buffering=0)
+        # "x": created here, or FileExistsError (a recording never overwrites a file)
+        self._f = open(path, "xb", buffering=0)
 
     def write(self, data) -> int:
         view = memoryview(data)
@@ -134,9 +135,14 @@ class McapSink:
 
     # ------------------------------------------------------------------ files
     def _open(self) -> None:
-        p = part_path(self.path, self._index)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        self._file = _Direct(p)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        while True:  # never over a file that exists: the next free part instead
+            p = part_path(self.path, self._index)
+            try:
+                self._file = _Direct(p)
+                break
+            except FileExistsError:
+                self._index += 1
         self._writer = Writer(
             self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
         )
