@@ -78,9 +78,11 @@ def test_messages_read_back_exactly_with_their_topics_times_and_schemas(tmp_path
     assert [(r.topic, r.data, r.log_ns) for r in c.records] == sent
     assert c.records[2].publish_ns == 50_000_000
     assert c.metadata["scene"] == "planar" and c.metadata["part"] == "0"
-    # the raw robot state's channel carries the message kind's JSON Schema; a reply none
+    # the raw robot state's channel carries the message kind's JSON Schema, a reply its own
     assert c.schemas["robot/state"] == messages.json_schema("robot_state")
-    assert "controller/state" not in c.schemas
+    from sensorimotor.replies import reply_schema
+
+    assert c.schemas["controller/state"] == reply_schema("controller/state")
     info = mcapfile.info(path)
     assert info["channels"] == {"robot/state": 50, "controller/state": 50}
     assert info["duration"] == pytest.approx(49e-3 + 1e-9)
@@ -94,7 +96,7 @@ def test_messages_read_back_exactly_with_their_topics_times_and_schemas(tmp_path
         "robot/state": "msgpack",
         "controller/state": "msgpack",
     }
-    assert [s.encoding for s in summary.schemas.values()] == ["jsonschema"]
+    assert [s.encoding for s in summary.schemas.values()] == ["jsonschema", "jsonschema"]
 
 
 def test_rotation_by_size_and_by_time_and_split_keep_every_message_in_order(tmp_path):
@@ -203,7 +205,10 @@ def test_views_name_every_value_and_the_jacobian_error_is_the_relative_frobenius
     assert topic == "view/sensors/tracker/features" and body["y"] == {"u": 7.0, "v": 8.0}
     assert views.schema_of("view/sensors/tracker/features")[0] == "sensorimotor.view.features"
     assert views.schema_of("sensors/x/features")[0] == "sensorimotor.features"
-    assert views.schema_of("sim/jacobian") is None
+    # a sampled reply's channel carries the reply's schema (docs/schemas/replies)
+    assert views.schema_of("sim/jacobian")[0] == "sensorimotor.reply.sim/jacobian"
+    assert views.schema_of("sensors/cam2/info")[0] == "sensorimotor.reply.sensors/<sensor>/info"
+    assert views.schema_of("alive/camera") is None
     out = v.of_reply(
         "controller/state",
         {

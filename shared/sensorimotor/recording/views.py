@@ -145,6 +145,25 @@ def schema_of(topic: str) -> tuple[str, str] | None:
     kind = message_kind(topic)
     if kind is not None:
         return f"sensorimotor.{kind}", json.dumps(messages.json_schema(kind))
+    key = _reply_key(topic)
+    if key is not None:  # a sampled reply: its schema (sensorimotor.replies)
+        from sensorimotor.replies import reply_schema
+
+        return f"sensorimotor.reply.{key}", json.dumps(reply_schema(key))
+    return None
+
+
+def _reply_key(topic: str) -> str | None:
+    """The :data:`sensorimotor.replies.REPLIES` key of a reply's topic (a sensor's info:
+    ``sensors/<sensor>/info``), None for a topic that is no reply."""
+    from sensorimotor.replies import REPLIES
+
+    if topic in REPLIES:
+        return topic
+    parts = topic.split("/")
+    if len(parts) == 3 and parts[0] == "sensors":
+        key = f"sensors/<sensor>/{parts[2]}"
+        return key if key in REPLIES else None
     return None
 
 
