@@ -280,12 +280,12 @@ def replay_method(
                 # (the estimator's own output, read, not validated as an input: a third
                 # of the replay's time went to validating these)
                 body = msgpack.unpackb(r.data)
-                method, updates, t = body["method"], int(body["updates"]), float(body["t"])
-                if method != live.method or updates < last_updates:
+                theirs, updates, t = body["method"], int(body["updates"]), float(body["t"])
+                if theirs != live.method or updates < last_updates:
                     compare = False
                     res.live_note = (
                         f"compared up to t = {t:.2f} s: the live estimator was then "
-                        f"{'switched' if method != live.method else 'reset'} by a request"
+                        f"{'switched' if theirs != live.method else 'reset'} by a request"
                     )
                     continue
                 last_updates = updates
@@ -324,21 +324,3 @@ def replay_method(
     res.seconds = time.perf_counter() - wall
     res.fusion = fusion
     return res
-
-
-def replay(path, methods: list[str], params: dict[str, dict] | None = None) -> dict[str, Any]:
-    """Replay the recording at ``path`` (and its parts) into each of ``methods``."""
-    contents = mcapfile.read_all(mcapfile.parts_of(path))
-    live = live_of(contents)
-    times = [r.log_ns for r in contents.records]
-    duration = (max(times) - min(times)) / 1e9 if times else 0.0
-    results = [replay_method(contents, live, m, (params or {}).get(m)).summary() for m in methods]
-    return {
-        "path": str(path),
-        "scene": live.scene,
-        "live_method": live.method,
-        "duration": duration,
-        "messages": len(contents.records),
-        "truncated": contents.truncated,
-        "results": results,
-    }

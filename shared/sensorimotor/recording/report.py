@@ -216,7 +216,7 @@ def write(path, out_dir, methods: list[str] | None = None) -> dict[str, Any]:
     if first is not None and first.nis:
         t, v = np.array(first.nis).T
         ax.semilogy(t, v, ".", ms=2, color="tab:blue", label=f"NIS ({first.method}, per update)")
-        dof = len(live_rows(contents)) or 1
+        dof = len(live_rows(views)) or 1
         from sensorimotor.estimation.kalman import chi2_quantile
 
         lo, hi = chi2_quantile(0.025, dof), chi2_quantile(0.975, dof)
@@ -249,9 +249,9 @@ def write(path, out_dir, methods: list[str] | None = None) -> dict[str, Any]:
     }
 
 
-def live_rows(contents: mcapfile.Contents) -> list[str]:
-    """Feature names of the first features message (a sample's rows)."""
-    for k, rows in _views(contents).items():
+def live_rows(views: dict[str, list[dict]]) -> list[str]:
+    """Feature names of the first features message (a sample's rows), from the views."""
+    for k, rows in views.items():
         if k.startswith("view/sensors/") and rows:
             return list(rows[0].get("y") or {})
     return []
