@@ -58,6 +58,16 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     ):
         ok, reply = control(procs, **body)
         assert not ok and words in reply["error"], (body, reply)
+    # from the host, beside the service: its own file, everything of the robot in it
+    host = tmp_path / "host.mcap"
+    bus = ["--robot", procs.robot, "--router", procs.endpoint]
+    out = cli(None, "record", str(host), "--duration", "3", *bus)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["files"] == [str(host)]
+    channels = mcapfile.info(host)["channels"]
+    assert channels["robot/state"] > 10 and channels["view/estimator/jacobian"] > 10, channels
+    out = cli(None, "record", str(host), "--duration", "1", *bus)
+    assert out.returncode == 2 and "exists" in out.stderr  # never over a file
     ok, reply = control(procs, op="split")
     assert ok and reply["path"] == str(tmp_path / "run_0001.mcap"), reply
     n = updates(procs)
