@@ -60,3 +60,32 @@ def quat2mat(q) -> np.ndarray:
     R = np.empty(9)
     mujoco.mju_quat2Mat(R, np.asarray(q, dtype=float))
     return R.reshape(3, 3)
+
+
+def propagated_sd(f, p, cov, rel_step: float = 1e-4) -> dict[str, float]:
+    """First-order standard deviations of the named outputs of ``f`` (a map of name to
+    value) at parameters ``p`` (k,) with covariance ``cov`` (k, k)::
+
+        sd_q = √(g_qᵀ Σ g_q),    g_q = ∂f_q/∂p   (central differences)
+
+    Each parameter steps by ``rel_step`` of its own standard deviation (or of its size,
+    when its variance is zero), so the differences stay where f is smooth.  An output
+    that is missing or not finite on either side of a step gets no entry.
+    """
+    p = np.asarray(p, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    base = f(p)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    G = {q: np.zeros(p.size) for q in base}
+    for j in range(p.size):
+        h = rel_step * (sd[j] if sd[j] > 0 else max(abs(p[j]), 1.0))
+        e = np.zeros(p.size)
+        e[j] = h
+        hi, lo = f(p + e), f(p - e)
+        for q in list(G):
+            a, b = hi.get(q), lo.get(q)
+            if a is None or b is None or not np.isfinite(a - b):
+                del G[q]
+            else:
+                G[q][j] = (a - b) / (2.0 * h)
+    return {q: float(np.sqrt(max(g @ cov @ g, 0.0))) for q, g in G.items()}

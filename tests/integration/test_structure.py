@@ -32,6 +32,9 @@ def test_the_structure_based_model_reports_the_tissue_stiffness_and_follows_its_
         controller_state_when(stack, lambda st: st["status"] == "converged", 90, "converged")
         k, truth, _, phys = _stiffness(stack)
         assert abs(k / truth - 1) < 0.05, (k, truth)
+        # with its own uncertainty, propagated from the filter's covariance of π̂
+        ok, est = stack.query("estimator/state?format=json")
+        assert ok and 0.0 < est["physical_sd"]["stiffness"] < 0.1 * k, est.get("physical_sd")
         assert 0.09 < phys["contact_height"] < 0.11  # the surface at rest, 0.100 m
         # the face's half-length along the image, 12 mm in the MJCF (loose: the servo's
         # tilt barely moves while converged)

@@ -750,6 +750,36 @@ def test_a_plain_hooke_model_is_exact_after_fifty_noise_free_samples(solver, kwa
     assert abs(-slope - k) / k < tol and abs(offset / -slope - z_s) < tol * 1e-3
 
 
+def test_the_rls_covariance_is_the_least_squares_one_and_propagates_to_the_stiffness():
+    """With no random walk and a prior far wider than the data, the filter's Cov(π̂) is
+    ordinary least squares', σ² (ΦᵀΦ)⁻¹, in the plain (uncentred) parameters; and the
+    stiffness k = −π₁ and contact height z_s = −π₀/π₁ get their first-order sd from it."""
+    from sensorimotor.maths import propagated_sd
+
+    rng = np.random.default_rng(5)
+    k, z_s, sigma = 3000.0, 0.1, 0.05
+    reg = AffineRegressor(1, [[0]], features=["phi"])
+    est = Parametric(
+        reg, [0.0, -1000.0], solver="rls", measurement_noise=sigma**2, process_noise=0.0
+    )
+    zs = rng.uniform(0.09, 0.098, 80)
+    for z in zs:
+        est.observe(np.zeros(1), [k * (z_s - z) + sigma * rng.standard_normal()], x=[z])
+    Phi = np.stack([np.ones_like(zs), zs], axis=1)
+    want = sigma**2 * np.linalg.inv(Phi.T @ Phi)
+    np.testing.assert_allclose(est.parameter_covariance(), want, rtol=1e-3)
+    assert Parametric(reg, [0.0, -1000.0]).parameter_covariance() is None  # lstsq keeps none
+
+    def physical(p):
+        return {"stiffness": -p[1], "contact_height": -p[0] / p[1]}
+
+    pi, C = est.parameters, est.parameter_covariance()
+    sd = propagated_sd(physical, pi, C)
+    assert sd["stiffness"] == pytest.approx(np.sqrt(C[1, 1]), rel=1e-9)
+    g = np.array([-1.0 / pi[1], pi[0] / pi[1] ** 2])  # ∂z_s/∂π
+    assert sd["contact_height"] == pytest.approx(np.sqrt(g @ C @ g), rel=1e-6)
+
+
 def test_a_direction_the_window_does_not_excite_keeps_its_value():
     """A coordinate that never moved: its slope stays at the prior, the offset absorbs
     nothing of it, and the coordinates that did move are fitted."""

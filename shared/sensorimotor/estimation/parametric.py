@@ -337,6 +337,25 @@ class Parametric(Estimator):
         """ŷ = L(x) π̂, shape (m,)."""
         return np.asarray(self.regressor(check.vector("x", x, self.n))) @ self._pi
 
+    def parameter_covariance(self) -> np.ndarray | None:
+        """Cov(π̂), shape (p, p), from the ``rls`` filter; None for the other solvers,
+        which keep no covariance.
+
+        The filter's P is that of θ, the parameters centred at x_ref (module notes), and
+        π = U θ with U linear (``_uncentre``: π_i0 = θ_i0 − Σ_c L_ic(x_ref) θ_c), so
+        Cov(π̂) = U P Uᵀ.  A slope is the same in both, so its variance is P's own; an
+        offset of the plain model carries its slopes' uncertainty times the lever
+        arm L(x_ref).
+        """
+        if self.solver != "rls":
+            return None
+        P = self._P
+        if getattr(self.regressor, "offsets", None) is not None and self._x_ref_set[0]:
+            L_ref = np.asarray(self.regressor(self._x_ref), dtype=float)
+            U = np.stack([self._uncentre(e, L_ref) for e in np.eye(self.p)], axis=1)
+            P = U @ P @ U.T
+        return 0.5 * (P + P.T)
+
     def report(self, x=None) -> dict[str, Any]:
         """π̂ by parameter name (the regressor's ``params`` when it names them)."""
         names = getattr(self.regressor, "params", [f"p{i}" for i in range(self.p)])

@@ -44,6 +44,7 @@ import numpy as np
 
 from sensorimotor import defaults, estimation
 from sensorimotor.estimation import Estimator
+from sensorimotor.maths import propagated_sd
 from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
 
@@ -706,5 +707,18 @@ class Fusion:
             }
             extra["parameters"] = params
             extra["physical"] = self.scene.physical(params, self.x)
+            cov = getattr(est, "parameter_covariance", lambda: None)()
+            if cov is not None and extra["physical"]:
+                # their standard deviations, propagated from π̂'s covariance (back in
+                # feature units: π̂ is learned in y / scale, row by row)
+                names = list(params)
+                d = np.array([scale.get(k.split(".", 1)[0], 1.0) for k in names])
+
+                def physical(p, names=names):
+                    return self.scene.physical(dict(zip(names, p, strict=True)), self.x)
+
+                extra["physical_sd"] = propagated_sd(
+                    physical, [params[k] for k in names], cov * np.outer(d, d)
+                )
         out.update(extra)
         return out
