@@ -89,16 +89,18 @@ def _converged(stack: LocalStack, features: list[str], timeout: float):
         (["--scene", "planar", "--method", "broyden"], 0),
         (["--scene", "planar", "--option", "tracker.points=2"], 1),
         (["--scene", "beam", "--option", "camera.output=samples"], 1),
-        # (Kalman only: with the structure-based model the 5-feature loop lost the
-        # inclusion's slice, going back and forth at its edge, in 2 of some 6 runs; not
-        # solved, and said so in the closing note of 2026-12-15)
         (ORIENTATION, 1),
+        # (the structure-based model lost the inclusion's slice in 2 of some 6 runs while
+        # its offsets' random walk, 4× the force's noise a step, made every probe's
+        # slope noisy: r_x and r_z took slopes from the camera's noise)
+        ([*ORIENTATION, "--method", "parametric"], 1),
     ],
     ids=[
         "planar-square",
         "planar-overdetermined",
         "beam-samples",
         "ultrasound-orientation",
+        "ultrasound-orientation-parametric",
     ],
 )
 def test_up_converges_on_every_feature_set(request, args, index):

@@ -98,7 +98,11 @@ def test_from_scratch_the_robot_explores_then_reaches_its_target(scene, sensors,
     with Loop(scene, sensors, method=method) as loop:
         loop.fusion.reset("zeros")
         loop.run(150)
-        assert loop.servo.counts["explorations"] == 2 * n, scene
+        # (and, for the structure-based model, a structured coordinate again where the
+        # robot came to rest away from where it was probed: its slopes are local)
+        again = loop.fusion.estimator.counters["relocalised"]
+        assert loop.servo.counts["explorations"] == 2 * (n + again), scene
+        assert again == 0 or method == "parametric"
         assert loop.steps_to_converge(0) is not None, scene
         T, A = loop.scene.ground_truth_jacobian(), loop.fusion.jacobian()
         if loop.fusion.features == list(loop.scene.feature_names):

@@ -30,6 +30,9 @@ def test_the_structure_based_model_reports_the_tissue_stiffness_and_follows_its_
     stack = LocalStack("k" + str(abs(hash(request.node.nodeid)) % 10**6))
     with _up(stack, "--scene", "ultrasound", "--method", "parametric"):
         controller_state_when(stack, lambda st: st["status"] == "converged", 90, "converged")
+        # At rest away from home, where it probed first, the model re-opens its slopes
+        # and the controller probes them here (Parametric._relocalise): wait for that
+        _calibrated_here(stack, 1)
         k, truth, _, phys = _stiffness(stack)
         assert abs(k / truth - 1) < 0.05, (k, truth)
         # with its own uncertainty, propagated from the filter's covariance of π̂
@@ -42,17 +45,36 @@ def test_the_structure_based_model_reports_the_tissue_stiffness_and_follows_its_
         body = json.dumps({"op": "set", "params": {"tissue_stiffness": 6000.0}})
         ok, out = stack.query("sim/control", body)
         assert ok, out
-        # Doubled: within 10% in 10 s of sim time, and staying.  (Issue 11 asks for 5%:
-        # bench/stiffness.py measures it, 3 runs within 2.1%; runs of this test under
-        # `up` have ended 4–11% off, from the probes made at the doubled tissue.)
+        # Doubled: within 5% in 20 s of sim time (issue 11: under 60 s), and staying.
+        # (Before the slopes were local, the probes made at once, still pressed in at the
+        # doubled tissue, were all it had: runs ended 4–11% off.)
         t0, within = _stiffness(stack)[2], None
         while True:
             k, truth, t, _ = _stiffness(stack)
-            if abs(k / truth - 1) < 0.10:
+            if abs(k / truth - 1) < 0.05:
                 within = within if within is not None else t - t0
             else:
                 within = None
-            if t - t0 > 20.0:  # s of sim time (lockstep)
+            if t - t0 > 30.0:  # s of sim time (lockstep)
                 break
             time.sleep(0.1)
-        assert within is not None and within < 10.0, (k, truth, within)
+        assert within is not None and within < 20.0, (k, truth, within)
+
+
+def _calibrated_here(stack: LocalStack, times: int, timeout: float = 60.0) -> None:
+    """Until the estimator has re-opened its slopes where the robot rests ``times`` times
+    or more, knows every column again, and the controller says converged."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ok, est = stack.query("estimator/state?format=json")
+        ok2, st = stack.query("controller/state?format=json")
+        if (
+            ok
+            and ok2
+            and est["counters"]["relocalised"] >= times
+            and not est["unknown_columns"]
+            and st["status"] == "converged"
+        ):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"not calibrated where it rests in {timeout} s: {est['counters']}")

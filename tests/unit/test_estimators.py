@@ -760,7 +760,12 @@ def test_the_rls_covariance_is_the_least_squares_one_and_propagates_to_the_stiff
     k, z_s, sigma = 3000.0, 0.1, 0.05
     reg = AffineRegressor(1, [[0]], features=["phi"])
     est = Parametric(
-        reg, [0.0, -1000.0], solver="rls", measurement_noise=sigma**2, process_noise=0.0
+        reg,
+        [0.0, -1000.0],
+        solver="rls",
+        measurement_noise=sigma**2,
+        process_noise=0.0,
+        offset_drift=0.0,
     )
     zs = rng.uniform(0.09, 0.098, 80)
     for z in zs:
@@ -778,6 +783,47 @@ def test_the_rls_covariance_is_the_least_squares_one_and_propagates_to_the_stiff
     assert sd["stiffness"] == pytest.approx(np.sqrt(C[1, 1]), rel=1e-9)
     g = np.array([-1.0 / pi[1], pi[0] / pi[1] ** 2])  # ∂z_s/∂π
     assert sd["contact_height"] == pytest.approx(np.sqrt(g @ C @ g), rel=1e-6)
+
+
+@pytest.mark.parametrize("relocate", [0.02, 0.0])
+def test_rls_slopes_are_local_and_re_open_where_the_robot_comes_to_rest(relocate):
+    """y = 1000 z + 1e4 z² + 50 r: the slope in z is 1000 at z = 0 and 1200 at z = 0.01.
+    Probed alone at 0, moved in lockstep to z = 0.01, at rest there: the slopes of both
+    coordinates re-open and count as unexcited (the controller would probe them), and
+    a probe of z there gives the local slope; without ``relocate`` the old one stays."""
+
+    def y(x):
+        return [1000.0 * x[0] + 1e4 * x[0] ** 2 + 50.0 * x[1]]
+
+    reg = AffineRegressor(2, [[0, 1]], features=["phi"])
+    est = Parametric(
+        reg,
+        [0.0, 0.0, 0.0],
+        solver="rls",
+        measurement_noise=1e-2,
+        x_scale=[0.027, 0.8],
+        relocate=relocate,
+        offset_drift=1.0,  # (the offset at rest follows the curve's misfit at once)
+    )
+    path = [(0, 0), (1e-3, 0), (0, 0), (0, 0.02), (0, 0)]  # probes alone, back home
+    path += [(0.002 * i, 0.004 * i) for i in range(1, 6)]  # in lockstep to z = 0.01
+    path += [(0.01, 0.02)] * Parametric.REST_OBSERVATIONS  # at rest there
+    x_prev = np.zeros(2)
+    for x in map(np.array, path):
+        est.observe(x - x_prev, y(x), x=x)
+        x_prev = x
+    assert est.counters["relocalised"] == (2 if relocate else 0)  # both coordinates
+    if relocate:
+        np.testing.assert_allclose(est.excitation(), 0.0, atol=1e-15)  # both unknown again
+    for x in map(np.array, [(0.0105, 0.02), (0.01, 0.02)]):  # a probe of z, here
+        est.observe(x - x_prev, y(x), x=x)
+        x_prev = x
+    local = 1000.0 + 2e4 * 0.01025  # the probe's secant
+    slope = est.parameters[1]
+    if relocate:
+        assert slope == pytest.approx(local, rel=1e-3)
+    else:
+        assert abs(slope / local - 1) > 0.05  # (1093: home's, mixed with the approach's)
 
 
 def test_a_direction_the_window_does_not_excite_keeps_its_value():

@@ -26,7 +26,10 @@ from sensorimotor import _validate as check
 from sensorimotor import arrays
 
 #: Names of the counters every estimator keeps.
-COUNTERS = ("recorded", "updates", "skipped", "rejected", "unreached", "inflations", "bounded")
+COUNTERS = (
+    *("recorded", "updates", "skipped", "rejected", "unreached", "inflations", "bounded"),
+    "relocalised",
+)
 
 
 @dataclass(frozen=True)

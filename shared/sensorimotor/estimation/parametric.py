@@ -25,9 +25,12 @@ Three solvers reach that minimum:
 
 - ``rls``: recursive least squares, the minimum of U over everything seen, each
   observation weighted by its declared noise, as a Kalman filter on π with a random
-  walk of ``process_noise`` · P0 per observation (exactly the minimum with none; with
-  an offset's wide P0 the default lets offsets follow slow drifts within a few
-  observations, and the slopes learn from motion).  Where a window forgets the probes that
+  walk per observation (exactly the minimum with none): ``process_noise`` · P0 on the
+  slopes, and ``offset_drift`` (0.1) of the observation's own variance on each offset,
+  which follows slow drifts within a few observations.  (An offset's walk of
+  ``process_noise`` · P0, 0.2 N a step on the ultrasound's force, where the sensor's
+  noise is 0.05 N, made each secant 4× noisier than its samples: the stiffness's sd
+  came out at 5% where the data gave 1.7%.)  Where a window forgets the probes that
   resolved two coordinates once they slide out of it, and is left with a servo's
   approach that moves them in lockstep (the ultrasound probe presses in as it tilts),
   this keeps their information.  A feature whose innovation exceeds ``gate`` σ (the
@@ -36,7 +39,10 @@ Three solvers reach that minimum:
   the change was mid-way through it), and is re-learned from what follows.  The filter runs on the
   parameters centred at the last configuration seen (each offset the feature's value
   there), where the plain affine columns (p_z ≈ 0.096 m beside the offset's 1) would
-  make P nearly singular; and a slope learns only from motion of its coordinate.
+  make P nearly singular; and a slope learns only from motion of its coordinate.  A
+  slope is local: where the robot comes to rest away from where a coordinate last
+  moved alone, its slopes re-open and the controller probes it there
+  (``_relocalise``).
 
 A model built before any state is known (its offsets at zero) is seeded at its first
 observation: each feature's offset makes L(x)π = y there.
@@ -221,12 +227,21 @@ class Parametric(Estimator):
         is 1000 too and every observation teaches every slope (no motion is "at rest"
         with no scale to say so).
     process_noise : float
-        ``rls``: the random walk per observation, as a fraction of P0.
+        ``rls``: the random walk of each slope per observation, as a fraction of P0 (of
+        every parameter, for a plain callable regressor).
+    offset_drift : float
+        ``rls``: the random walk of each offset (the feature's value at the last
+        configuration) per observation, as a fraction of that observation's variance.
     gate : float
         ``rls``: innovations beyond this many σ inflate their feature's covariance.
     min_motion : float
         ``rls``: a slope learns from an observation only when its coordinate moved by
         this fraction of ``x_scale`` since the last one (``_recursive``).
+    relocate : float
+        ``rls`` with ``x_scale``: where the robot comes to rest farther than this
+        fraction of a coordinate's range from where that coordinate last moved alone,
+        its slopes are re-opened and it counts as unexcited again (``_relocalise``); 0
+        never.
     seed : bool
         Whether the first observation sets the offsets, so that L(x)π = y there (for a
         ``pi0`` whose offsets were not known); needs an ``AffineRegressor``.
@@ -251,8 +266,10 @@ class Parametric(Estimator):
         measurement_noise=1.0,
         x_scale=None,
         process_noise: float = 1e-8,
+        offset_drift: float = 0.1,
         gate: float = 6.0,
         min_motion: float = 0.005,
+        relocate: float = 0.02,
     ):
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
@@ -303,13 +320,21 @@ class Parametric(Estimator):
         if self.x_scale is not None and not (self.x_scale > 0).all():
             raise ValueError(f"x_scale: expected positive ranges, got {self.x_scale.tolist()}")
         self.process_noise = check.scalar("process_noise", process_noise)
+        self.offset_drift = check.scalar("offset_drift", offset_drift)
         self.gate = check.scalar("gate", gate, strict=True)
         self.min_motion = check.scalar("min_motion", min_motion)
+        self.relocate = check.scalar("relocate", relocate)
         self._P0 = self._prior_covariance()
         self._P = np.diag(self._P0)
         self._x_ref = np.zeros(self.n)
         self._x_ref_set = np.array([False])
         self._reopen = np.zeros(self.m, dtype=bool)  # features whose offsets reopen next
+        # where each coordinate last moved alone (its slopes taught there), and for how
+        # many observations running the robot has been at rest (``_relocalise``)
+        self._taught = np.zeros((self.n, self.n))
+        self._taught_set = np.zeros(self.n, dtype=bool)
+        self._rest = np.zeros(1, dtype=np.intp)
+        self._rest_at = np.zeros(self.n)
 
     def _prior_covariance(self) -> np.ndarray:
         """P0's diagonal: each offset's variance 1000², each slope's (100 / its input's
@@ -414,7 +439,12 @@ class Parametric(Estimator):
             L_ref = np.asarray(self.regressor(self._x_ref), dtype=float)
             H, theta = L - (L_ref - self._L0), self._pi_centred(L_ref)
         R = np.diag(self.measurement_noise if noise is None else noise)
-        P = self._P + self.process_noise * np.diag(self._P0)
+        q = self.process_noise * self._P0
+        if offsets is not None:
+            # an offset (a feature's value here) drifts by a fraction of its own noise
+            q = q.copy()
+            q[offsets] = self.offset_drift * np.diag(R)
+        P = self._P + np.diag(q)
         # Slopes learn only from a coordinate that moved by min_motion of its range since
         # the last observation.  A servo at rest jitters by its reaction to the features'
         # noise, and a regression on that jitter is biased (closed-loop identification:
@@ -424,6 +454,13 @@ class Parametric(Estimator):
         if offsets is not None and self.x_scale is not None:
             still = np.abs(x - self._x_ref) < self.min_motion * self.x_scale
             a &= ~(np.abs(self.regressor.jacobian(x)).sum(axis=0)[:, still].sum(axis=1) > 0)
+        if (
+            offsets is not None
+            and self.x_scale is not None
+            and self.relocate > 0.0
+            and hasattr(self.regressor, "inputs_of")
+        ):
+            self._relocalise(x, ~still, P)
         if offsets is not None and self._reopen.any():
             # the observation that saw the change was mid-way through it (a tissue
             # re-settling, a sensor moving): its features' values are not anchors
@@ -479,6 +516,46 @@ class Parametric(Estimator):
         self._P = 0.5 * (P + P.T)
         self._x_ref[:] = x
         return self._accept(pi, r, e)
+
+    #: Observations without motion after which the robot counts as at rest.
+    REST_OBSERVATIONS = 5
+
+    def _relocalise(self, x: np.ndarray, moved: np.ndarray, P: np.ndarray) -> None:
+        """A slope holds near where it was taught.  The structure is the physics to first
+        order only: on the ultrasound the contact's compliance, in series with the
+        tissue's, changes with the face's tilt, so −∂φ/∂p_z at the servo's pose (2818 N/m)
+        is not the one probed at home (2872).  Where the robot comes to rest
+        (``REST_OBSERVATIONS`` observations without motion) farther than ``relocate`` of
+        a coordinate's range from where that coordinate last moved alone, its slopes are
+        re-opened (their variance += P0) and it counts as unexcited, so the controller
+        probes it here (``Fusion.unknown_columns``), and the physical parameters it stands
+        for are those of this pose.  (In the predicted covariance ``P``, in place.)"""
+        named = np.zeros(self.n, dtype=bool)
+        named[self.regressor.inputs_of(np.arange(self.m))] = True
+        moving = moved & named
+        if moving.sum() == 1:
+            j = int(np.flatnonzero(moving)[0])
+            self._taught[j] = x
+            self._taught_set[j] = True
+        # at rest: within min_motion of where the rest began (a servo creeping by less
+        # than min_motion a step is not at rest)
+        if (np.abs(x - self._rest_at) >= self.min_motion * self.x_scale)[named].any():
+            self._rest_at[:] = x
+            self._rest[0] = 0
+        else:
+            self._rest[0] += 1
+        if self._rest[0] < self.REST_OBSERVATIONS:
+            return
+        away = np.abs(x - self._taught) / self.x_scale > self.relocate  # (n, n)
+        far = np.flatnonzero(named & self._taught_set & away.any(axis=1))
+        if not far.size:
+            return
+        cols = np.flatnonzero(np.isin(self.regressor.param_input, far))
+        P[cols, cols] += self._P0[cols]
+        self._excitation[far, :] = 0.0
+        self._excitation[:, far] = 0.0
+        self._taught_set[far] = False
+        self._counters.bump("relocalised", int(far.size))  # (coordinates, not events)
 
     def _solve(self, x, y, r) -> Update:
         """π̂ = argmin ‖Φπ − Y‖² over the window, in the directions it determines.
@@ -591,10 +668,12 @@ class Parametric(Estimator):
     _ARRAYS = (
         *Estimator._ARRAYS,
         *("_pi", "_win_L", "_win_y", "_win_x", "_win_len", "_x", "_seeded"),
-        *("_P", "_x_ref", "_x_ref_set", "_reopen"),
+        *("_P", "_x_ref", "_x_ref_set", "_reopen", "_taught", "_taught_set", "_rest", "_rest_at"),
     )
     #: (a snapshot from before the recursive solver has none: it starts from P0)
-    _OPTIONAL_ARRAYS = Estimator._OPTIONAL_ARRAYS | {"_P", "_x_ref", "_x_ref_set", "_reopen"}
+    _OPTIONAL_ARRAYS = Estimator._OPTIONAL_ARRAYS | {
+        *("_P", "_x_ref", "_x_ref_set", "_reopen", "_taught", "_taught_set", "_rest", "_rest_at")
+    }
 
     def _config(self) -> dict[str, Any]:
         spec = self.regressor.spec() if hasattr(self.regressor, "spec") else None
@@ -611,8 +690,10 @@ class Parametric(Estimator):
             "measurement_noise": self.measurement_noise.tolist(),
             "x_scale": None if self.x_scale is None else self.x_scale.tolist(),
             "process_noise": self.process_noise,
+            "offset_drift": self.offset_drift,
             "gate": self.gate,
             "min_motion": self.min_motion,
+            "relocate": self.relocate,
             "regressor_jacobian": None if spec is not None else self.regressor_jacobian,
         }
 
