@@ -55,6 +55,8 @@ def reading(s) -> dict:
         "k": k,
         "k_true": k_true,
         "error": None if k is None else k / k_true - 1.0,
+        "k_sd": (est.get("physical_sd") or {}).get("stiffness"),
+        "relocalised": est.get("counters", {}).get("relocalised"),
         "face_half_length": phys.get("face_half_length"),
     }
 
@@ -77,10 +79,20 @@ def servo_for(s, seconds: float, label: str) -> list[dict]:
 
 
 def converged(s, timeout: float = 120.0) -> None:
+    """Until the controller says converged and the estimator knows every column: the
+    structure-based model re-probes where the robot comes to rest away from where it
+    probed (its slopes are local), and the controller converges again after."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         ok, st = s.query("controller/state?format=json")
-        if ok and st["status"] == "converged":
+        ok2, est = s.query("estimator/state?format=json")
+        if (
+            ok
+            and ok2
+            and st["status"] == "converged"
+            and est["counters"].get("relocalised", 0) > 0
+            and not est["unknown_columns"]
+        ):
             return
         time.sleep(0.1)
     raise RuntimeError(f"the controller did not converge in {timeout} s: {st}")
@@ -135,15 +147,20 @@ def main() -> None:
     def pct(v):
         return "—" if v is None else f"{100 * v:+.1f}%"
 
+    def sd(r):
+        return "—" if r["k_sd"] is None else f"{100 * r['k_sd'] / r['k']:.1f}%"
+
     rows = [
         [
             r["seed"],
             f"{r['nominal_first']['k']:.0f} / {r['nominal_first']['k_true']:.0f}",
             pct(r["nominal_first"]["error"]),
+            sd(r["nominal_first"]),
             f"{100 * r['nominal_max_error']:.1f}%",
             "never" if (w := r["doubled_within_after_s"]) is None else f"{w:.1f}",
             f"{r['doubled_end']['k']:.0f} / {r['doubled_end']['k_true']:.0f}",
             pct(r["doubled_end"]["error"]),
+            sd(r["doubled_end"]),
         ]
         for r in results
     ]
@@ -153,10 +170,12 @@ def main() -> None:
             "run",
             "k̂ / truth at convergence",
             "error",
+            "its sd",
             "max |error| nominal",
             "doubled: within 5% after (sim s)",
             "k̂ / truth at the end",
             "error",
+            "its sd",
         ],
         rows,
     )
