@@ -269,7 +269,7 @@ class Parametric(Estimator):
         offset_drift: float = 0.1,
         gate: float = 6.0,
         min_motion: float = 0.005,
-        relocate: float = 0.02,
+        relocate: float = 0.05,
     ):
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
