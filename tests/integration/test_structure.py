@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from sensorimotor.transport.local import LocalStack
+from sensorimotor.transport.local import LocalStack, NoReply
 from tests.integration.test_feature_sets import _up, controller_state_when
 
 pytestmark = pytest.mark.integration
@@ -64,10 +64,13 @@ def test_the_structure_based_model_reports_the_tissue_stiffness_and_follows_its_
 def _calibrated_here(stack: LocalStack, times: int, timeout: float = 60.0) -> None:
     """Until the estimator has re-opened its slopes where the robot rests ``times`` times
     or more, knows every column again, and the controller says converged."""
-    deadline = time.monotonic() + timeout
+    deadline, est = time.monotonic() + timeout, None
     while time.monotonic() < deadline:
-        ok, est = stack.query("estimator/state?format=json")
-        ok2, st = stack.query("controller/state?format=json")
+        try:
+            ok, est = stack.query("estimator/state?format=json", timeout=3.0)
+            ok2, st = stack.query("controller/state?format=json", timeout=3.0)
+        except NoReply:
+            ok = ok2 = False
         if (
             ok
             and ok2
@@ -77,4 +80,4 @@ def _calibrated_here(stack: LocalStack, times: int, timeout: float = 60.0) -> No
         ):
             return
         time.sleep(0.2)
-    raise AssertionError(f"not calibrated where it rests in {timeout} s: {est['counters']}")
+    raise AssertionError(f"not calibrated where it rests in {timeout} s: {est}")
