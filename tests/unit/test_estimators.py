@@ -344,6 +344,39 @@ def test_nis_is_chi_squared_with_m_degrees_of_freedom_when_the_model_fits():
     assert np.mean(nis[100:]) == pytest.approx(m, rel=0.08)
 
 
+def test_an_untuned_random_walk_follows_the_filters_own_consistency():
+    """No ``process_noise`` given: Q's multiplier follows the running mean of NIS/k.  On
+    a fixed map the innovations are all noise, the walk shrinks to its floor and Â
+    averages more (error 0.013 against the fixed walk's 0.030); on a map that drifts
+    by about what the fixed walk assumes, it is no worse than that walk."""
+
+    def run(adapt, drift, seed=3):
+        rng = np.random.default_rng(seed)
+        A = np.array([[2.0, -1.0], [0.5, 3.0]])
+        est = KalmanBroyden(2, 2, measurement_noise=1e-2, A0=A, adapt_process_noise=adapt)
+        y = np.zeros(2)
+        est.observe(np.zeros(2), y)
+        errs = []
+        for t in range(1500):
+            u = 0.1 * rng.standard_normal(2)
+            A = A + drift * rng.standard_normal(A.shape)
+            y = y + A @ u
+            est.observe(u, y + 0.1 * rng.standard_normal(2))
+            if t > 500:
+                errs.append(rel_error(est.jacobian, A))
+        return float(np.mean(errs)), float(est.report()["process_noise_scale"])
+
+    assert KalmanBroyden(2, 2, measurement_noise=1.0, A0=np.eye(2)).adapt_process_noise
+    assert not KalmanBroyden(2, 2, 1e-4, measurement_noise=1.0, A0=np.eye(2)).adapt_process_noise
+    fixed, scale = run(False, 0.0)
+    adapted, adapted_scale = run(True, 0.0)
+    assert scale == 1.0 and adapted_scale == KalmanBroyden.ADAPT_RANGE[0]
+    assert adapted < 0.6 * fixed
+    fixed, _ = run(False, 0.02)
+    adapted, _ = run(True, 0.02)
+    assert adapted < 1.1 * fixed
+
+
 def test_a_single_outlier_is_gated_and_a_moved_sensor_inflates():
     rng = np.random.default_rng(9)
     est = KalmanBroyden(2, 3, process_noise=1e-8, measurement_noise=1e-4, P0=10.0)

@@ -55,6 +55,13 @@ block) that caps each eigenvalue of W at β and leaves the well-known directions
 ``inflate_probability`` quantile on ``inflate_after`` consecutive samples of the same rows
 means the model changed (the sensor moved, the object changed): the rows' Jacobian
 covariance is inflated by ``inflate_scale · P0`` and that sample is learned from.
+
+**An untuned random walk** (no ``process_noise`` given) is scaled by the same test on
+average (covariance matching, :meth:`KalmanBroyden._adapt`): the running mean of NIS/k
+above 1 grows Q, below 1 shrinks it.  How fast a Jacobian changes per step is the
+map's and the motion's, not the filter's to guess: on the planar arm's pixel map, in
+closed loop with steps of ~0.2 rad, a fixed 1e-4·P0 lagged, and 40% of the samples
+fell beyond the gate as outliers.
 """
 
 from __future__ import annotations
@@ -95,7 +102,7 @@ class KalmanBroyden(Estimator):
     process_noise : float or array_like, shape (n, n), optional
         Q_n, the random-walk covariance of one row of Â per update (a scalar q means qI);
         by default ``PROCESS_FRACTION`` × P0 (each entry wanders by 1% of its prior σ a
-        step).
+        step), scaled by the filter's consistency (``adapt_process_noise``).
     measurement_noise : float or array_like, shape (m,)
         Variance of one feature measurement y: one for all, or one per feature.  It must
         be declared: no default is right for both pixels and newtons, and a wrong one
@@ -129,6 +136,9 @@ class KalmanBroyden(Estimator):
     max_variance : float
         Bound on each row's Jacobian (and Hessian) covariance, in units of its prior P0
         (see the module notes); 0 leaves it unbounded.
+    adapt_process_noise : bool, optional
+        Scale the random walk by the filter's own consistency (``_adapt``); by default
+        when ``process_noise`` is not given.
     """
 
     kind = "kalman"
@@ -152,6 +162,7 @@ class KalmanBroyden(Estimator):
         hessian_process_noise: float = 0.0,
         P0_hessian: float | None = None,
         max_variance: float = 10.0,
+        adapt_process_noise: bool | None = None,
     ):
         super().__init__(m, n)
         if measurement_noise is None:
@@ -169,6 +180,10 @@ class KalmanBroyden(Estimator):
                     "entries; declare P0 (e.g. the square of a typical entry)"
                 )
         self._P0n = check.covariance("P0", P0, self.n)
+        # untuned, the random walk's scale is learned from the filter's own consistency
+        self.adapt_process_noise = (
+            process_noise is None if adapt_process_noise is None else bool(adapt_process_noise)
+        )
         if process_noise is None:
             process_noise = PROCESS_FRACTION * self._P0n
         self._Qn = check.covariance("process_noise", process_noise, self.n)
@@ -224,6 +239,8 @@ class KalmanBroyden(Estimator):
         self._bounded = self._bounded[self._bounded >= self._off]
         self._prior_sd = np.sqrt(prior[self._bounded])
         self._limit = self.max_variance * prior[self._bounded]
+        self._q_scale = np.ones(1)  # Q̃'s multiplier (adapt_process_noise)
+        self._nis_avg = np.ones(1)  # the running mean of NIS / k it follows
         self._init_filter()
         self._streak: dict[bytes, int] = {}
         self.last_update: Update | None = None
@@ -236,6 +253,8 @@ class KalmanBroyden(Estimator):
                 chi2_quantile(self.inflate_probability, k)
             if self.gate_probability < 1.0:
                 chi2_quantile(self.gate_probability, k)
+            if self.adapt_process_noise:
+                chi2_quantile(0.9999, k)
 
     # ------------------------------------------------------------------ public
     @property
@@ -308,7 +327,10 @@ class KalmanBroyden(Estimator):
         return out
 
     def report(self, x=None) -> dict[str, Any]:
-        return {"covariance": self.covariance_summary()}
+        return {
+            "covariance": self.covariance_summary(),
+            "process_noise_scale": float(self._q_scale[0]),
+        }
 
     def inflate(self, rows=None, scale: float | None = None) -> None:
         """Add ``scale · P0`` to the Jacobian covariance of ``rows`` (all by default):
@@ -331,6 +353,8 @@ class KalmanBroyden(Estimator):
         # NIS = νᵀ S⁻¹ ν with S diagonal (rows are independent)
         nis = float(np.dot(nu, nu / S))
         k = r.size
+        if self.adapt_process_noise and np.isfinite(nis):
+            self._adapt(nis, k)
         key = r.tobytes()
         inflated = False
         if self.inflate_after and nis > chi2_quantile(self.inflate_probability, k):
@@ -362,6 +386,27 @@ class KalmanBroyden(Estimator):
         self._counters.bump("updates")
         self.last_update = Update("updated", r, nu, S, nis, inflated)
         return self.last_update
+
+    #: adapt_process_noise: the running mean's rate, and the multiplier's gain and range.
+    ADAPT_RATE, ADAPT_GAIN, ADAPT_RANGE = 0.05, 0.1, (1e-3, 1e4)
+
+    def _adapt(self, nis: float, k: int) -> None:
+        """Covariance matching for an untuned random walk: NIS/k has mean 1 while the
+        filter is consistent, so its running mean ν̄ drives the multiplier s of Q̃::
+
+            ν̄ ← ν̄ + β (min(NIS, χ²_k(0.9999)) / k − ν̄),    s ← s · exp(κ (ν̄ − 1))
+
+        within ``ADAPT_RANGE`` (the clip keeps one outlier from opening it).  A Jacobian
+        that changes as the robot moves (large steps across a curved map) makes the
+        innovations larger than P predicts, and s grows until Â keeps up; a well-fitted
+        one lets s shrink, and the estimate averages the noise.  For the next
+        prediction (this one is made)."""
+        ratio = min(nis, chi2_quantile(0.9999, k)) / k
+        self._nis_avg[0] += self.ADAPT_RATE * (ratio - self._nis_avg[0])
+        lo, hi = self.ADAPT_RANGE
+        self._q_scale[0] = float(
+            np.clip(self._q_scale[0] * np.exp(self.ADAPT_GAIN * (self._nis_avg[0] - 1.0)), lo, hi)
+        )
 
     # ---------------------------------------------- structured numerical core
     # A bank of shared covariances: row i's state covariance is self._cov[self._row_cov[i]].
@@ -421,10 +466,10 @@ class KalmanBroyden(Estimator):
                 # s⁻ = F s   (ŷ⁻ = ŷ + âᵀu [+ ½uᵀĤu],  â⁻ = â [+ Ĥu])
                 Xr = Xr @ F.T
                 # Σ⁻ = F Σ Fᵀ + Q̃
-                C = F @ self._cov[cid] @ F.T + self._Q
+                C = F @ self._cov[cid] @ F.T + self._q_scale[0] * self._Q
             else:
                 # a⁻ = a,  Σ⁻ = Σ + Q
-                C = self._cov[cid] + self._Q
+                C = self._cov[cid] + self._q_scale[0] * self._Q
             bounded = self.bound(C)
             if bounded is not C:
                 C = bounded
@@ -506,7 +551,9 @@ class KalmanBroyden(Estimator):
             self._store(np.array(rows), C[rows[0]].copy(), 0)
 
     row_covariance = property(_row_covariance, _set_row_covariance)
-    _ARRAYS = (*Estimator._ARRAYS, "_X", "row_covariance")
+    _ARRAYS = (*Estimator._ARRAYS, "_X", "row_covariance", "_q_scale", "_nis_avg")
+    #: (a snapshot from before the adaptive random walk has neither: it starts at 1)
+    _OPTIONAL_ARRAYS = Estimator._OPTIONAL_ARRAYS | {"_q_scale", "_nis_avg"}
 
     def _config(self) -> dict[str, Any]:
         return {
@@ -526,6 +573,7 @@ class KalmanBroyden(Estimator):
             "hessian_process_noise": self.hessian_process_noise,
             "P0_hessian": self.P0_hessian,
             "max_variance": self.max_variance,
+            "adapt_process_noise": self.adapt_process_noise,
         }
 
 
@@ -580,7 +628,7 @@ class KalmanBroydenReference(KalmanBroyden):
         for j, i in enumerate(r.tolist()):
             b = self._block(i)
             F[b, b] = Fu
-            Q[b, b] = self._Q
+            Q[b, b] = self._q_scale[0] * self._Q
             H[j, b] = h
         self._kf.predict(F=F, Q=Q)
         for i in r.tolist():
