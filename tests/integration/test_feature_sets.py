@@ -91,8 +91,8 @@ def _converged(stack: LocalStack, features: list[str], timeout: float):
         (["--scene", "beam", "--option", "camera.output=samples"], 1),
         (ORIENTATION, 1),
         # (the structure-based model lost the inclusion's slice in 2 of some 6 runs while
-        # its offsets' random walk, 4× the force's noise a step, made every probe's
-        # slope noisy: r_x and r_z took slopes from the camera's noise)
+        # its offsets' random walk, 4× the sensors' noise a step, made every probe's
+        # slope noisy, the likely cause; 6 of 6 runs converged once it was cut)
         ([*ORIENTATION, "--method", "parametric"], 1),
     ],
     ids=[
