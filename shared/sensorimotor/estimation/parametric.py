@@ -335,6 +335,10 @@ class Parametric(Estimator):
         self._taught_set = np.zeros(self.n, dtype=bool)
         self._rest = np.zeros(1, dtype=np.intp)
         self._rest_at = np.zeros(self.n)
+        # the coordinates the structure names (fixed with the regressor)
+        self._named = np.zeros(self.n, dtype=bool)
+        if hasattr(regressor, "inputs_of"):
+            self._named[regressor.inputs_of(np.arange(self.m))] = True
 
     def _prior_covariance(self) -> np.ndarray:
         """P0's diagonal: each offset's variance 1000², each slope's (100 / its input's
@@ -530,8 +534,7 @@ class Parametric(Estimator):
         re-opened (their variance += P0) and it counts as unexcited, so the controller
         probes it here (``Fusion.unknown_columns``), and the physical parameters it stands
         for are those of this pose.  (In the predicted covariance ``P``, in place.)"""
-        named = np.zeros(self.n, dtype=bool)
-        named[self.regressor.inputs_of(np.arange(self.m))] = True
+        named = self._named
         moving = moved & named
         if moving.sum() == 1:
             j = int(np.flatnonzero(moving)[0])
