@@ -588,6 +588,32 @@ def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
     np.testing.assert_allclose(u, motor_action(A_TRUE, [-4.8, -0.24], [-6.0, -0.3], 0.4))
 
 
+def test_pinned_in_two_coordinates_the_probes_take_them_in_turn():
+    # Stepping both at once would teach Â only along their sum (servo module notes).
+    s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, probe_after=2, probe_fraction=0.1)
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    s.on_jacobian(names, task, A_TRUE)
+    y = [-4.0, -0.2]
+    law = motor_action(A_TRUE, y, [-6.0, -0.3], 0.4, damping=s.damping)
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    x = np.zeros(4)
+    for j in (0, 2):  # px and pz pinned where the law pushes; py and pitch free
+        x[j] = hi[j] if law[j] > 0 else lo[j]
+    probes = []
+    for k in range(9):
+        s.on_state(x, lo, hi)
+        s.on_features(reading("cam", 0.05 * k, k, names, np.array(y)))
+        u, _ = s.action()
+        if "probing" in (s.reason or ""):
+            probes.append(u)
+    assert s.counts["probes"] == len(probes) == 3  # the 3rd, 6th and 9th actions
+    for probe, j in zip(probes, (0, 2, 0), strict=True):
+        want = np.zeros(4)
+        want[j] = -np.sign(law[j]) * 0.1 * (hi[j] - lo[j])  # inwards, that one alone
+        np.testing.assert_allclose(probe, want)
+    assert s.reason.endswith(f"probing inwards on px ({'upper' if law[0] > 0 else 'lower'})")
+
+
 def test_no_probe_when_converged_or_disabled():
     # disabled, pinned far from the target; enabled, pinned but within 5% of ‖e0‖ = 2
     for kw, y in (({"probe_after": 0}, [-4.0, -0.2]), ({"probe_after": 2}, [-5.95, -0.298])):

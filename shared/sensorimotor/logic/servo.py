@@ -73,10 +73,14 @@ and ``at_bounds`` name each task coordinate that sits at a bound while u pushes 
 beyond: the interface clips that part of u to nothing.  Pinned there, Â's column for
 that coordinate is never corrected (the coordinate does not move), and a wrong-signed
 one keeps the robot pinned for good.  So once ``probe_after`` actions of one stay at
-the bound have not brought the error 1% below its best, one action probes: each pinned
-coordinate steps inwards by ``probe_fraction`` of its box width, the others stay, and
-the estimator sees that column at work.  (Re-solving the law over the free coordinates
-alone, an active set, was tried too: it got a robot out of that corner no more often.)
+the bound have not brought the error 1% below its best, one action probes
+(:class:`BoundProbe`): one pinned coordinate steps inwards by ``probe_fraction`` of its
+box width, the others stay, and the estimator sees that column at work; pinned in
+several, the next probe takes the next of them, in turn.  (Stepping every pinned
+coordinate at once teaches Â only along their sum: on the planar arm, a wrong Â that had
+pinned the robot in a corner of its box was right along that sum, and took it back into
+the corner after every probe, for good.  Re-solving the law over the free coordinates
+alone, an active set, was tried too: it got a robot out of a corner no more often.)
 """
 
 from __future__ import annotations
@@ -241,7 +245,7 @@ class Servo:
         self._since_probe = 0  # actions since the last exploring probe
         self._probe_back: np.ndarray | None = None  # the return from the last probe
         self._exploring = False  # in an episode of exploration
-        self._pinned = _NoProgress(consecutive=False)  # over one stay at a bound
+        self._bound_probe = BoundProbe(self.probe_after, self.probe_fraction)  # pinned at a bound
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
         self.at_bounds: dict[str, str] = {}  # at a bound u pushes beyond: "lower"/"upper"
@@ -305,6 +309,7 @@ class Servo:
             self.target = y
             self.e0_norm = None  # measured at the next features
             self._stall.reset()
+            self._bound_probe.reset()  # its best error was the old target's
         return y
 
     def targets(self) -> dict[str, list[float]]:
@@ -701,12 +706,12 @@ class Servo:
             "bounded": act.bounded,
         }
         self.counts["near_singular"] += act.near_singular
+        sides = None
         if self.bounds is not None and self.x is not None:
-            lo, hi = self.bounds
-            for j in np.flatnonzero((self.x >= hi) & (u > 0)):
-                self.at_bounds[self.task[j]] = "upper"
-            for j in np.flatnonzero((self.x <= lo) & (u < 0)):
-                self.at_bounds[self.task[j]] = "lower"
+            sides = BoundProbe.pinned(self.x, u, *self.bounds)
+            self.at_bounds = {
+                self.task[j]: "upper" if sides[j] > 0 else "lower" for j in np.flatnonzero(sides)
+            }
         at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items())
         norm = float(np.linalg.norm(e))
         # converged below the fraction; converging again only above twice it (hysteresis,
@@ -718,8 +723,12 @@ class Servo:
         self.converged_relative = norm <= slack * self.converged_fraction * self.e0_norm
         self.within_tolerance = bool(np.all(np.abs(e) <= slack * tol))
         done = self.converged_relative or self.within_tolerance
-        if self._pinned_long(norm, done):
-            return self._probe(at)
+        if sides is None:
+            self._bound_probe.reset()
+        elif (probe := self._bound_probe.step(sides, *self.bounds, norm, done)) is not None:
+            name = self.task[int(np.flatnonzero(probe)[0])]
+            why = f"pinned at a workspace bound: probing inwards on {name} ({self.at_bounds[name]})"
+            return self._emit(probe, "converging", why, "probes")
         self.status = "converged" if done else "converging"
         reasons = []
         stalled = self._stalled(norm, done)
@@ -785,26 +794,6 @@ class Servo:
             return 0
         count = self._stall.step(norm)
         return count if count >= self.stall_after else 0
-
-    def _pinned_long(self, norm: float, done: bool) -> bool:
-        """Count, over one stay pinned at a bound (it ends when nothing is pinned, or at
-        convergence), the actions that did not bring the error 1% below its best; True
-        at the ``probe_after``-th."""
-        if not self.at_bounds or done or not self.probe_after:
-            self._pinned.reset()
-            return False
-        return self._pinned.step(norm) >= self.probe_after
-
-    def _probe(self, at: str):
-        """One step inwards on each pinned coordinate, ``probe_fraction`` of its box."""
-        lo, hi = self.bounds
-        u = np.zeros(self.n)
-        for name, side in self.at_bounds.items():
-            j = self.task.index(name)
-            u[j] = self.probe_fraction * (hi[j] - lo[j]) * (-1.0 if side == "upper" else 1.0)
-        self._pinned.reset()
-        why = f"pinned at a workspace bound: probing inwards on {at}"
-        return self._emit(u, "converging", why, "probes")
 
     def _rank_deficient(self) -> bool:
         """Whether Â (scaled: rows in comparable units) has rank below min(m, n)."""
@@ -941,6 +930,46 @@ class _NoProgress:
         else:
             self.count += 1
         return self.count
+
+
+class BoundProbe:
+    """The probe out of a workspace bound (module notes), for any loop on a position
+    interface that clips at its box (the bench's bare loops use it too).
+
+    Over one stay pinned (it ends when nothing is pinned, or at convergence), count the
+    actions that did not bring the error 1% below its best; at the ``after``-th, one
+    pinned coordinate j steps inwards, u_j = ∓ ``fraction`` (hi_j − lo_j), and the next
+    probe takes the next pinned coordinate, in turn.  ``after`` = 0 never probes."""
+
+    def __init__(self, after: int, fraction: float):
+        self.after, self.fraction = after, fraction
+        self._count = _NoProgress(consecutive=False)
+        self._turn = 0  # probes so far: which pinned coordinate is next
+
+    @staticmethod
+    def pinned(x, u, lo, hi) -> np.ndarray:
+        """Per coordinate: +1 at its upper bound with u pushing beyond, −1 at its lower
+        with u pushing below, else 0."""
+        return np.where((x >= hi) & (u > 0), 1, 0) - np.where((x <= lo) & (u < 0), 1, 0)
+
+    def reset(self) -> None:
+        self._count.reset()
+
+    def step(self, sides, lo, hi, norm: float, done: bool) -> np.ndarray | None:
+        """The probe due now, or None: ``sides`` from :meth:`pinned` for the law's u,
+        ``norm`` the error ‖e‖, ``done`` whether the target is reached."""
+        if not np.any(sides) or done or not self.after:
+            self._count.reset()
+            return None
+        if self._count.step(norm) < self.after:
+            return None
+        pins = np.flatnonzero(sides)
+        j = int(pins[self._turn % pins.size])
+        self._turn += 1
+        u = np.zeros(len(sides))
+        u[j] = -float(sides[j]) * self.fraction * (hi[j] - lo[j])
+        self._count.reset()
+        return u
 
 
 def _inwards(x: np.ndarray, j: int, size: float, lo: np.ndarray, hi: np.ndarray) -> float:
