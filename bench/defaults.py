@@ -7,14 +7,20 @@ on the planar-arm camera map (pixels against radians: a problem of its own scale
 noise for the filter, A0 for all): ``Broyden(2, 2, A0=A0)``, ``GradientDescent(2, 2,
 A0=A0)``, ``KalmanBroyden(2, 2, measurement_noise=σ², A0=A0)``.  Jacobian error under
 random exploration, the share of samples the filter gated out, and closed-loop steps
-over 6 targets in both regimes of bench/estimators.py.
+over 6 targets in both regimes of bench/estimators.py (its loop: a position interface
+that bounds each step and clips at the box, and the controller's probe out of a bound),
+with the paired difference of Kalman and Broyden over the same seeds and its bootstrap
+interval.
 
 (c2) The distributed units on the same map, a 5 × 5 grid over the arm's box: W alone
 (``distributed``) against H = V + W (``combined``), for both solvers, in closed loop,
 against noise.  The gradient solver (the default) is where V earns its place: one
 normalised step on W alone moves a unit slowly, and V's weight on the newest sample
 speeds it up.  The least-squares solver already minimises W over every sample exactly,
-so V only weighs the newest (noisy) one twice: expect it to cost under noise.
+so V only weighs the newest sample twice; under noise that costs nothing measurable.
+(Before the loop bounded its steps, a few targets each run were lost to jumps of
+several radians into a corner of the box, and which method lost them was chance: on 6
+seeds combined (lstsq) looked worse, 207 steps with 2 missed against 73 at σ = 2.)
 
 Writes bench/results/defaults.json.
 """
@@ -87,13 +93,37 @@ def gated_share(sigma: float, seeds, steps: int = 2000) -> float:
     return rejected / max(seen, 1)
 
 
-def loop_score(make, sigma, seeds, gain, limit):
-    runs = [closed_loop_steps(None, None, sigma, s, gain, limit, make=make) for s in seeds]
+#: A missed target whose Â ends within this relative error of the truth (half the crude
+#: A0's 0.61) was lost to a local minimum at the joint limits, not to the estimate.
+ACCURATE = 0.3
+
+
+def loop_runs(make, sigma, seeds, gain, limit, misses=None):
+    """(steps, missed targets) of each seed's closed loop; ``misses`` gets the relative
+    Jacobian error at the end of each missed target."""
+    return [
+        closed_loop_steps(None, None, sigma, s, gain, limit, make=make, misses=misses)
+        for s in seeds
+    ]
+
+
+def loop_score(make, sigma, seeds, gain, limit, runs=None):
+    runs = loop_runs(make, sigma, seeds, gain, limit) if runs is None else runs
     return float(np.mean([r[0] for r in runs])), int(sum(r[1] for r in runs))
 
 
+def paired_interval(a, b, draws: int = 10000, level: float = 0.95):
+    """The mean over seeds of a − b (the same seeds: the same targets and noise), and
+    its bootstrap interval at ``level`` (seeds resampled; a fixed generator)."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    rng = np.random.default_rng(0)
+    means = d[rng.integers(0, d.size, size=(draws, d.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(d.mean()), float(lo), float(hi)
+
+
 def main() -> int:
-    quick, seeds = quick_arguments(__doc__, seeds=6, quick_seeds=2)
+    quick, seeds = quick_arguments(__doc__, seeds=30, quick_seeds=2)
     err_seeds = range(3 if quick else 12)
     untuned, rows1 = {}, []
     for sigma in SIGMAS:
@@ -102,15 +132,34 @@ def main() -> int:
             mean, _ = jacobian_error(name, None, sigma, err_seeds, make=make)
             res[name] = {"jacobian_error": mean}
             for regime, gain, limit in REGIMES:
-                steps, missed = loop_score(make, sigma, seeds, gain, limit)
-                res[name][regime] = {"steps": steps, "failed_targets": missed}
-            progress(f"σ={sigma} {name}: {res[name]}")
+                misses: list[float] = []
+                runs = loop_runs(make, sigma, seeds, gain, limit, misses)
+                steps, missed = loop_score(make, sigma, seeds, gain, limit, runs)
+                res[name][regime] = {
+                    "steps": steps,
+                    "failed_targets": missed,
+                    "failed_at_accurate_jacobian": sum(e < ACCURATE for e in misses),
+                    "jacobian_error_at_misses": misses,
+                    "per_seed": [r[0] for r in runs],
+                }
+                progress(f"σ={sigma} {name} {regime}: {steps:.1f} steps, {missed} missed")
         res["kalman"]["gated_share"] = gated_share(sigma, err_seeds)
+        for regime, _, _ in REGIMES:
+            mean, lo, hi = paired_interval(
+                res["kalman"][regime]["per_seed"], res["broyden"][regime]["per_seed"]
+            )
+            res["kalman"][regime]["minus_broyden"] = {"mean": mean, "ci95": [lo, hi]}
         untuned[str(sigma)] = res
+
+        def interval(d):
+            return f"{d['mean']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
 
         def cell(name, regime, res=res):
             r = res[name][regime]
-            missed = f" ({r['failed_targets']} missed)" if r["failed_targets"] else ""
+            missed = ""
+            if r["failed_targets"]:
+                n, good = r["failed_targets"], r["failed_at_accurate_jacobian"]
+                missed = f" ({n} missed, {good} at an accurate Â)"
             return f"{r['steps']:.1f}{missed}"
 
         rows1.append(
@@ -120,17 +169,22 @@ def main() -> int:
                 res["kalman"]["jacobian_error"] / res["broyden"]["jacobian_error"],
                 res["kalman"]["gated_share"],
                 *[cell(k, regime) for regime, _, _ in REGIMES for k in UNTUNED],
+                *[interval(res["kalman"][regime]["minus_broyden"]) for regime, _, _ in REGIMES],
             ]
         )
     t1 = table(
         f"(c1) untuned defaults: Jacobian error under exploration ({len(err_seeds)} seeds), "
-        f"share gated, closed-loop steps over 6 targets ({len(seeds)} seeds)",
+        f"share gated, closed-loop steps over 6 targets ({len(seeds)} seeds; a missed target "
+        "counts 400, and 'at an accurate Â' if Â ended it within 30% of the truth; "
+        "kalman − broyden: the mean over seeds of the paired difference, and its 95% "
+        "bootstrap interval)",
         [
             "σ px",
             *[f"err {k}" for k in UNTUNED],
             "kalman/broyden",
             "kalman gated",
             *[f"{regime} {k}" for regime, _, _ in REGIMES for k in UNTUNED],
+            *[f"{regime} kalman − broyden [95%]" for regime, _, _ in REGIMES],
         ],
         rows1,
     )

@@ -21,6 +21,7 @@ one_core()
 
 import numpy as np  # noqa: E402
 
+from sensorimotor import defaults  # noqa: E402
 from sensorimotor.control import motor_action  # noqa: E402
 from sensorimotor.estimation import (  # noqa: E402
     Broyden,
@@ -28,6 +29,7 @@ from sensorimotor.estimation import (  # noqa: E402
     KalmanBroyden,
     KalmanBroydenReference,
 )
+from sensorimotor.logic.servo import BoundProbe  # noqa: E402
 from sensorimotor.problems import PlanarArmCamera, explore  # noqa: E402
 
 SIZES = [(2, 4), (5, 6), (50, 6), (200, 7), (1000, 7)]
@@ -208,18 +210,35 @@ def crude_guess(x):
     return 0.6 * np.array([[c, -s], [s, c]]) @ ARM.jacobian(x)
 
 
+#: The position interface's bound on one step, per joint (rad), u scaled as a whole to it,
+#: as every scene's ``max_step`` does: with the true Jacobian the aggressive law's steps
+#: are 0.26 rad at the median and 0.66 at the 99th percentile.  Unbounded, a wrong Â sent
+#: the arm several radians at once into a corner of its box, and the missed targets were
+#: a lottery on those jumps (30 seeds of 6 targets: default Broyden missed 0–3, untuned
+#: Kalman 4–5, each of those with Â within 30% of the truth, and the paired 95% intervals
+#: of their difference in steps were ±100 wide).
+MAX_STEP = 0.5
 #: Closed-loop regimes: (name, gain λ, saturation limit in px).  In the gentle one the
 #: error shrinks by a third a step and every estimator keeps up; in the aggressive one the
-#: robot takes steps up to ~0.2 rad, so that the Jacobian changes a lot between samples.
+#: robot's steps are ~0.26 rad (the median with the true Jacobian), so that the Jacobian
+#: changes a lot between samples.
 REGIMES = [("gentle", 0.3, 30.0), ("aggressive", 1.0, 50.0)]
 
 
 def closed_loop_steps(
-    name, param, sigma, seed, gain, limit, targets=6, tol=5.0, cap=400, make=None
+    name, param, sigma, seed, gain, limit, targets=6, tol=5.0, cap=400, make=None, misses=None
 ):
     """Steps to reach each target of a sequence (true error < tol px), summed; and the
     number of targets not reached within ``cap`` steps.  ``make(sigma, A0)``, if given,
-    builds the estimator instead of ``name``/``param``."""
+    builds the estimator instead of ``name``/``param``.
+
+    The law, on a position interface that bounds each step (``MAX_STEP``) and clips at
+    the box, with the controller's probe out of a joint bound (``BoundProbe`` with its
+    defaults): pinned in a corner of the box by a wrong Â, a bare law stays there for
+    good, for every estimator, and the missed targets measured that and not the
+    estimate.  ``misses``, a list, gets the relative Jacobian error ‖Â − A‖/‖A‖ at the
+    end of each missed target: small, the robot is in a local minimum at the joint
+    limits that no estimate would get it out of; large, the estimate kept it there."""
     rng = np.random.default_rng(2000 + seed)
     goals = [ARM.features(q) for q in rng.uniform([-1.0, 0.6], [1.5, 2.2], size=(targets, 2))]
     x = X0.copy()
@@ -231,12 +250,19 @@ def closed_loop_steps(
     if est is not None:
         _observe(est, np.zeros(2), y, x)
     total, failed = 0, 0
+    c = defaults.CONTROLLER
+    bound_probe = BoundProbe(c["probe_after"], c["probe_fraction"])
     for goal in goals:
         k = 0
+        bound_probe.reset()
         while k < cap and np.linalg.norm(ARM.features(x) - goal) >= tol:
             k += 1
             A = ARM.jacobian(x) if est is None else est.jacobian_at(x)
             u = motor_action(A, y, goal, gain=gain, limit=limit, damping=1.0)
+            sides = BoundProbe.pinned(x, u, ARM.lower, ARM.upper)
+            probe = bound_probe.step(sides, ARM.lower, ARM.upper, np.linalg.norm(y - goal), False)
+            u = u if probe is None else probe
+            u = u / max(1.0, float(np.max(np.abs(u))) / MAX_STEP)
             x_new = np.clip(x + u, ARM.lower, ARM.upper)
             u, x = x_new - x, x_new
             y = ARM.features(x) + sigma * rng.standard_normal(2)
@@ -244,6 +270,10 @@ def closed_loop_steps(
                 _observe(est, u, y, x)
         total += k
         failed += k == cap
+        if k == cap and misses is not None:
+            truth = ARM.jacobian(x)
+            A = truth if est is None else est.jacobian_at(x)
+            misses.append(float(np.linalg.norm(A - truth) / np.linalg.norm(truth)))
     return total, failed
 
 
