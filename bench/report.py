@@ -69,6 +69,11 @@ BENCHMARKS = {
         "the ultrasound's tissue stiffness from the structure-based model over Zenoh, "
         "against the sim's truth, at nominal and doubled",
     ),
+    "scratch": (
+        "python bench/scratch.py",
+        "from A0 = 0 over Zenoh, every scene: the controller's exploring probes, then the "
+        "servo, and the columns learned",
+    ),
     "recording": (
         "python bench/recording.py",
         "the recorder's cost on the lockstep cycle rate and its CPU, a recording's size "

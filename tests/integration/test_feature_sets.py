@@ -58,29 +58,13 @@ def _up(stack: LocalStack, *args: str, env=None):
 
 
 def _converged(stack: LocalStack, features: list[str], timeout: float):
-    """The controller's state once it servos ``features`` and ‖e‖/‖e₀‖ ≤ 5% in the median
-    of 5 readings, or it says converged in 5 readings running (within the features'
-    noise: a feature set adopted once the robot is near its target has a small e₀); the
-    estimator's state then."""
-    deadline, recent, said, st = time.monotonic() + timeout, [], [], None
-    while time.monotonic() < deadline:
-        try:
-            ok, st = stack.query("controller/state?format=json", timeout=3.0)
-        except NoReply:
-            ok = False
-        # (initial_error_norm is None until the controller's first action)
-        if (
-            ok
-            and st["names"] == features
-            and st["error_norm"] is not None
-            and st["initial_error_norm"]
-        ):
-            recent = [*recent[-4:], st["error_norm"] / st["initial_error_norm"]]
-            said = [*said[-4:], st["status"] == "converged"]
-            if len(recent) == 5 and (np.median(recent) <= 0.05 or all(said)):
-                return st, stack.query("estimator/state?format=json")[1]
-        time.sleep(0.2)
-    raise AssertionError(f"not converged on {features} in {timeout} s: {recent}; {st}")
+    """The controller's state once it servos ``features`` and has converged
+    (``LocalStack.wait_converged``), and the estimator's state then."""
+    try:
+        st, _ = stack.wait_converged(timeout, features)
+    except TimeoutError as exc:
+        raise AssertionError(str(exc)) from exc
+    return st, stack.query("estimator/state?format=json")[1]
 
 
 @pytest.mark.parametrize(

@@ -144,6 +144,38 @@ class LocalStack:
     def key(self, rest: str) -> str:
         return f"sensorimotor/{self.robot}/{rest}"
 
+    def wait_converged(
+        self, timeout: float, features=None, poll: float = 0.2, fraction: float = 0.05
+    ) -> tuple[dict, dict]:
+        """``controller/state`` once it servos ``features`` (any, if None) and
+        ‖e‖/‖e₀‖ ≤ ``fraction`` in the median of 5 readings, or it says converged in 5
+        readings running (within the features' noise: a target near where the robot
+        stands has a small e₀); and its ``counts`` at the first reading that was within
+        (or said converged).  TimeoutError, with the last readings, after ``timeout`` s."""
+        import numpy as np
+
+        deadline, recent, said, first, st = time.monotonic() + timeout, [], [], None, None
+        while time.monotonic() < deadline:
+            try:
+                ok, st = self.query("controller/state?format=json", timeout=3.0)
+            except NoReply:
+                ok = False
+            # (initial_error_norm is None until the controller's first action)
+            if (
+                ok
+                and (features is None or st["names"] == list(features))
+                and st["error_norm"] is not None
+                and st["initial_error_norm"]
+            ):
+                recent = [*recent[-4:], st["error_norm"] / st["initial_error_norm"]]
+                said = [*said[-4:], st["status"] == "converged"]
+                if first is None and (recent[-1] <= fraction or said[-1]):
+                    first = dict(st["counts"])
+                if len(recent) == 5 and (np.median(recent) <= fraction or all(said)):
+                    return st, first
+            time.sleep(poll)
+        raise TimeoutError(f"not converged on {features} in {timeout} s: {recent}; {st}")
+
     def query(self, rest: str, payload=None, timeout: float = 10.0):
         """One reply: (ok, body) with body parsed from JSON when ?format=json."""
         kwargs = {} if payload is None else {"payload": payload}
