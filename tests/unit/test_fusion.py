@@ -163,6 +163,46 @@ def feed(f, sensor, X, start, offset=0.0, cal="c0", A=A_TRUE):
     return start + len(X)
 
 
+@pytest.mark.parametrize("method", ["parametric", "distributed"])
+def test_a_whole_vector_is_of_one_state_whatever_order_its_sensors_arrive_in(method):
+    """κ and θ from two sensors measuring every state, θ's message for each state
+    arriving after κ's for the next (over the bus, the camera's lagged the force's and
+    the ultrasound's): every vector observed pairs both rows with the x they were
+    measured at, exactly.  (Rows of the latest messages paired θ(k) with x(k+1).)
+    Then sensors of different rates, that share no state: vectors still form."""
+    f = Fusion("beam", method, clock=Clock())
+    seen = []
+    observe = f.estimator.observe
+
+    def spy(u, y, **kw):
+        seen.append((np.array(y) * f.fscale, kw["x"]))
+        return observe(u, y, **kw)
+
+    f.estimator.observe = spy
+    X = walk(60)
+    late = None
+    for k, x in enumerate(X):
+        seq = k + 1
+        f.on_state(seq * 0.05, seq, x)
+        y = A_TRUE @ x
+        f.on_features(sample("fast", seq, ["kappa"], [y[0]], [0.01]))
+        if late is not None:
+            f.on_features(late)
+        late = sample("slow", seq, ["theta"], [y[1]], [0.001])
+    assert len(seen) == len(X) - 1  # each state but the last (its θ still in flight)
+    for y, x in seen:
+        np.testing.assert_allclose(y, A_TRUE @ x, rtol=1e-9, atol=1e-12)
+    # κ at odd states, θ at even ones: no state has both
+    seen.clear()
+    for k, x in enumerate(walk(20, seed=1) + X[-1]):
+        seq = len(X) + 1 + k
+        f.on_state(seq * 0.05, seq, x)
+        y = A_TRUE @ x
+        name, i = ("kappa", 0) if seq % 2 else ("theta", 1)
+        f.on_features(sample("fast" if i == 0 else "slow", seq, [name], [y[i]], [0.01]))
+    assert len(seen) >= 9
+
+
 def test_a_new_sensor_takes_over_when_the_owner_goes_and_is_not_differenced_with_it():
     clock = Clock()
     f = Fusion("beam", "kalman", clock=clock)

@@ -14,6 +14,9 @@ one, so that a direction the controller never commands carries exactly zero moti
 so a sensor at 10 Hz with 80 ms of latency and one at 20 Hz with none both see the motion
 over their own intervals, and ``KalmanBroyden`` fuses their rows, each with its own noise.
 A message whose state has not arrived yet waits (up to ``pair_timeout`` s) for it.
+A whole-vector method (``whole_vector``: the distributed units, the structure-based
+model) observes every row at once, at the newest state at which all were measured,
+whatever order their messages arrive in (:meth:`Fusion._whole`).
 
 Freshness and provenance.  A sample is taken only if its ``state_seq`` lies within
 ``seq_window`` states behind the newest robot state and at most one ahead of it (its
@@ -218,7 +221,10 @@ class Fusion:
         self.noise = np.full(self.m, 1e-4)
         self.owner: list[str | None] = [None] * self.m
         self._y_latest = np.full(self.m, np.nan)  # whole-vector methods: latest y per row
-        self._y_fresh = np.zeros(self.m, dtype=bool)  # ... measured since the last use
+        self._y_state = np.full(self.m, -1, dtype=np.int64)  # ... and the state it is of
+        self._whole_state = -1  # the state of the last vector observed
+        # state_seq → (y, σ², x) of the rows measured at that state (_whole)
+        self._pending: OrderedDict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
         self._x_whole: np.ndarray | None = None
         for s in self.sensors.values():
             s.names, s.rows, s.x_last = [], [], None
@@ -239,6 +245,8 @@ class Fusion:
                 s.x_last, s.last_seq = None, -1
             self.estimator.forget()
             self._x_whole = None
+            self._y_state[:], self._whole_state = -1, -1
+            self._pending.clear()
             self._event("sim-restart", None, f"robot state seq went back to {seq}")
         self.states[seq] = (float(t), x)
         while len(self.states) > self.history:
@@ -404,6 +412,49 @@ class Fusion:
             tr.names, tr.rows = list(names), rows
         return tr.rows
 
+    def _whole(self, r, y, var, seq: int, x):
+        """Whole-vector methods: the vector (y, σ², x) to observe once rows ``r`` were
+        measured as ``y`` at state ``seq``, or None while it is not complete.
+
+        The newest state, since the last vector, at which every row was measured: rows
+        of sensors of equal rates come from one state whatever order their messages
+        arrive in.  (Over the bus the camera's messages reached the estimator a state
+        behind the force's and the ultrasound's, in 2046 of 2281 vectors of one run:
+        each vector paired ω of the state before with x of this one, and every probe
+        of a rotation showed as a 10σ innovation, so that in 2 of 8 runs of the ω loop
+        the structure-based model inflated and re-probed 100 times and more before it
+        converged.)  Sensors of different
+        rates may never share a state: once every row has been measured again, the
+        latest of each, at the newest state among them (a slower sensor's rows are as
+        old as its last message)."""
+        self._y_latest[r], self._y_state[r] = y, seq
+        if seq not in self._pending:
+            self._pending[seq] = (np.full(self.m, np.nan), self.noise.copy(), x)
+            while len(self._pending) > self.seq_window + 2:
+                self._pending.popitem(last=False)
+        ys, vs, _ = self._pending[seq]
+        ys[r], vs[r] = y, var
+        if np.isnan(self._y_latest).any():
+            return None
+        complete = [
+            s
+            for s, (ys, _, _) in self._pending.items()
+            if s > self._whole_state and not np.isnan(ys).any()
+        ]
+        if complete:
+            s = max(complete)
+            ys, vs, xs = self._pending[s]
+        elif (self._y_state > self._whole_state).all():
+            s = int(self._y_state.max())
+            ys, vs = self._y_latest, self.noise
+            xs = self._pending[s][2] if s in self._pending else x
+        else:
+            return None
+        for old in [k for k in self._pending if k <= s]:
+            del self._pending[old]
+        self._whole_state = s
+        return ys.copy(), vs.copy(), xs
+
     def _apply(self, fs: Features) -> dict[str, Any]:
         tr = self.sensors[fs.sensor]
         if fs.state_seq <= tr.last_seq:
@@ -441,20 +492,14 @@ class Fusion:
         self.noise[r] = var
         est = self.estimator
         if est.whole_vector:
-            # Whole-vector methods: one observation of every row's latest value, once
-            # each row has been measured again since the last one, at the newest state
-            # among them (rows from sensors of equal rates then come from one state;
-            # a slower sensor's rows are as old as its last message).
-            self._y_latest[r] = y
-            self._y_fresh[r] = True
-            if np.isnan(self._y_latest).any() or not self._y_fresh.all():
+            vector = self._whole(r, y, var, fs.state_seq, x)
+            if vector is None:
                 tr.counts["recorded"] += 1
                 return {"sensor": fs.sensor, "status": "recorded"}
-            self._y_fresh[:] = False
+            yv, noise, x = vector
             u = _motion(x, self._x_whole)
             self._x_whole = x
-            # (each row's declared noise, from its sensor's latest message)
-            upd = est.observe(u, self._y_latest.copy(), x=x, noise=self.noise.copy())
+            upd = est.observe(u, yv, x=x, noise=noise)
         else:
             u = _motion(x, tr.x_last)
             tr.x_last = x
