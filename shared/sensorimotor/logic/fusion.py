@@ -423,10 +423,9 @@ class Fusion:
         each vector paired ω of the state before with x of this one, and every probe
         of a rotation showed as a 10σ innovation, so that in 2 of 8 runs of the ω loop
         the structure-based model inflated and re-probed 100 times and more before it
-        converged.)  Sensors of different
-        rates may never share a state: once every row has been measured again, the
-        latest of each, at the newest state among them (a slower sensor's rows are as
-        old as its last message)."""
+        converged.)  Sensors of different rates may never share a state: once every row
+        has been measured again, the latest of each, at the newest state among them (a
+        slower sensor's rows are as old as its last message)."""
         self._y_latest[r], self._y_state[r] = y, seq
         if seq not in self._pending:
             self._pending[seq] = (np.full(self.m, np.nan), self.noise.copy(), x)
@@ -438,8 +437,8 @@ class Fusion:
             return None
         complete = [
             s
-            for s, (ys, _, _) in self._pending.items()
-            if s > self._whole_state and not np.isnan(ys).any()
+            for s, (values, _, _) in self._pending.items()
+            if s > self._whole_state and not np.isnan(values).any()
         ]
         if complete:
             s = max(complete)
