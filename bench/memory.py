@@ -18,7 +18,23 @@ For each method and seed:
   ‖A_true(x_A)‖ of the Jacobian the method holds for region A: the units' own at x_A,
   the global methods' current one (learned last at C); A_true from sim's finite
   differences at the first visit's end;
+- at the end of the visit to C, the error of what the method holds for C against C's
+  own truth (C's Jacobian differs from A's by 1.1, relative: a global estimate that
+  has learned C holds A no better);
 - the oracle (the true Jacobian every step) gives each leg's steps with a perfect model.
+
+Two protocols.  **Servoing only**: no method learns the regions (at C, errors of 1 and
+more), and a global estimate's "held" A is near A's truth because it never learned C;
+its number then depends on how long each leg dwells (Broyden's degrades while it
+stands converged: 0.26 with legs of 35 steps, 0.44–0.48 with 100).  **With local
+observations**, the paper's way of placing units "after local sensory observations":
+at each region, once its leg is over, the controller's tour of that one pose (n
+orthogonal probes, out and back), so that every method learns each region, and a
+global estimate that learned C has let A go.  It shows what the servo-only tour hides:
+the global methods learn C (Kalman 0.43, Broyden 0.75 at C) and let A go (1.18,
+0.74), and the units hold A better (0.55) but worse than without the probes (0.27),
+and then never get back to A within the leg.  The units are not local: their σ is
+half the box (a grid of 3 per axis), so the probes at B and C move A's units too.
 
 Writes bench/results/memory.json.
 """
@@ -56,28 +72,48 @@ def relative_error(A, T, scale) -> float:
     return float(np.linalg.norm((A - T) / s) / np.linalg.norm(T / s))
 
 
-def tour(method: str, seed: int, steps: int) -> dict:
+#: The local observations of the second protocol: at each region, once the leg is over,
+#: the controller's tour of that one pose (n orthogonal probes of this fraction of the
+#: box, out and back), then the law again; at most this many actions for it.
+PROBE_AMPLITUDE, PROBE_ACTIONS = 0.05, 300
+
+
+def estimate_at(L: Loop, x) -> np.ndarray:
+    """The Jacobian the method holds for pose x, in feature units: the units' own there,
+    a global method's current one."""
+    f = L.fusion
+    if f.estimator.needs_x:
+        return np.array(f.estimator.jacobian_at(x)) * f.fscale[:, None]
+    return f.jacobian()
+
+
+def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
     with Loop("beam", [("tracker", SensorSpec(seed=seed), {})], method=method) as L:
-        visits, x_a, truth_a, held = [], None, None, None
+        visits, x_a, truth_a, held, at_c = [], None, None, None, None
         for k, region in enumerate(TOUR):
             if region == "restart":
                 L.restart()
                 continue
             if k == len(TOUR) - 1 and method != "oracle":  # back home: what is held for A?
-                f = L.fusion
-                if f.estimator.needs_x:
-                    A = np.array(f.estimator.jacobian_at(x_a)) * f.fscale[:, None]
-                else:
-                    A = f.jacobian()
-                held = relative_error(A, truth_a, f.fscale)
+                held = relative_error(estimate_at(L, x_a), truth_a, L.fusion.fscale)
             L.servo.set_target(REGIONS[region])
             start = len(L.errors)
             L.run(steps)
             visits.append(steps_to_within(L.errors, start))
             if k == 0:
                 x_a, truth_a = L.scene.x_target.copy(), L.scene.ground_truth_jacobian()
+            if probe and k < len(TOUR) - 1:
+                L.servo.start_tour(poses=1, amplitude=PROBE_AMPLITUDE)
+                for _ in range(PROBE_ACTIONS):
+                    if L.servo.tour() is None:
+                        break
+                    L.step()
+            if region == "C" and method != "oracle":  # what it learned of C, there
+                A = estimate_at(L, L.scene.x_target.copy())
+                at_c = relative_error(A, L.scene.ground_truth_jacobian(), L.fusion.fscale)
         return {
             "method": method,
+            "protocol": "probed" if probe else "servo",
             "seed": seed,
             "steps": dict(
                 zip([f"{r}{i}" for i, r in enumerate(TOUR) if r != "restart"], visits, strict=True)
@@ -85,20 +121,16 @@ def tour(method: str, seed: int, steps: int) -> dict:
             "first_visit": visits[0],
             "return": visits[-1],
             "held_error_at_A": held,
+            "error_at_C": at_c,
             "final_x_distance_from_A": float(np.linalg.norm(L.scene.x_target - x_a)),
         }
 
 
-def main() -> int:
-    quick, seeds = quick_arguments(__doc__)
-    steps = 60 if quick else 100
-    rows, runs = [], []
+def summarise(runs: list[dict], seeds: int, probe: bool) -> tuple[str, dict]:
+    """The table of one protocol's runs (medians over seeds), and its claims."""
+    rows = []
     for method in METHODS:
-        res = []
-        for seed in seeds:
-            progress(f"{method} seed {seed}")
-            res.append(tour(method, seed, steps))
-        runs += res
+        res = [r for r in runs if r["method"] == method]
 
         def med(key, res=res):
             v = [r[key] for r in res if r[key] is not None]
@@ -106,33 +138,74 @@ def main() -> int:
 
         first, f_miss = med("first_visit")
         back, b_miss = med("return")
-        held = med("held_error_at_A")[0]
 
         def cell(v, miss):
             return "never" if v is None else f"{v:.1f}" + (f" ({miss} never)" if miss else "")
 
-        rows.append([method, cell(first, f_miss), cell(back, b_miss), held])
+        rows.append(
+            [
+                method,
+                cell(first, f_miss),
+                cell(back, b_miss),
+                med("held_error_at_A")[0],
+                med("error_at_C")[0],
+            ]
+        )
+    how = (
+        f"with local observations (at each region, n probes of {PROBE_AMPLITUDE:g} of the "
+        "box, out and back)"
+        if probe
+        else "servoing only"
+    )
     text = table(
-        f"beam, tracker: the tour {' → '.join(TOUR)} from home (the sim restarts at home "
-        f"before the return), {len(seeds)} seeds (medians)",
-        ["method", "steps, first visit to A", "steps, return to A", "error of Â held for A"],
+        f"beam, tracker, {how}: the tour {' → '.join(TOUR)} from home (the sim restarts at "
+        f"home before the return), {seeds} seeds (medians)",
+        [
+            "method",
+            "steps, first visit to A",
+            "steps, return to A",
+            "error of Â held for A",
+            "error of Â at C, at its visit's end",
+        ],
         rows,
     )
     by = {r[0]: r for r in rows}
     first, back = (
-        float(np.median([r[k] for r in runs if r["method"] == "distributed" and r[k] is not None]))
+        [r[k] for r in runs if r["method"] == "distributed" and r[k] is not None]
         for k in ("first_visit", "return")
     )
+    tag = " (with local observations)" if probe else ""
     claims = {
         "on the return the distributed units' Jacobian for A is nearer the truth than "
-        "Broyden's and Kalman's": by["distributed"][3] < min(by["broyden"][3], by["kalman"][3]),
-        "the distributed units' return to A takes fewer steps than their first visit": back < first,
+        f"Broyden's and Kalman's{tag}": by["distributed"][3]
+        < min(by["broyden"][3], by["kalman"][3]),
+        f"the distributed units' return to A takes fewer steps than their first visit{tag}": (
+            # (a return that never converged counts against it)
+            len(back) == len(first) > 0 and bool(np.median(back) < np.median(first))
+        ),
     }
+    return text, claims
+
+
+def main() -> int:
+    quick, seeds = quick_arguments(__doc__)
+    steps = 60 if quick else 100
+    runs, tables, claims = [], [], {}
+    for probe in (False, True):
+        these = []
+        for method in METHODS:
+            for seed in seeds:
+                progress(f"{'probed' if probe else 'servo'}: {method} seed {seed}")
+                these.append(tour(method, seed, steps, probe))
+        text, held = summarise(these, len(seeds), probe)
+        runs += these
+        tables.append(text)
+        claims |= held
     for k, v in claims.items():
         print(f"  {k}: {'holds' if v else 'does NOT hold'}")
     write(
         "memory",
-        {"seeds": len(seeds), "steps": steps, "runs": runs, "tables": [text], "targets": claims},
+        {"seeds": len(seeds), "steps": steps, "runs": runs, "tables": tables, "targets": claims},
     )
     return 0
 
