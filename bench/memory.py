@@ -33,8 +33,9 @@ orthogonal probes, out and back), so that every method learns each region, and a
 global estimate that learned C has let A go.  It shows what the servo-only tour hides:
 the global methods learn C (Kalman 0.43, Broyden 0.75 at C) and let A go (1.18,
 0.74), and the units hold A better (0.55) but worse than without the probes (0.27),
-and then never get back to A within the leg.  The units are not local: their σ is
-half the box (a grid of 3 per axis), so the probes at B and C move A's units too.
+and then never get back to A within the leg.  Likely (not shown) because the units
+are not local: their σ is half the box (a grid of 3 per axis), so the probes at B and
+C move A's units too.
 
 Writes bench/results/memory.json.
 """
