@@ -59,25 +59,32 @@ def stack_for(
     robot="bench",
     controller=True,
     seed=None,
+    estimator_env=None,
 ):
     """The stack, connected and alive; ``seed``: the sensors' noise seeds are
-    100·seed + their place (default: each sensor's own)."""
+    100·seed + their place (default: each sensor's own); ``estimator_env``: settings of
+    the estimator's from the environment (``SENSORIMOTOR_A0``)."""
     s = Stack(robot)
-    s.start("sim", "--scene", scene, "--mode", mode)
-    for i, k in enumerate(sensors):
-        s.start(k, "--scene", scene, *([] if seed is None else ["--seed", str(100 * seed + i)]))
-    if estimator:
-        s.start("estimator", "--scene", scene, "--method", method)
-    if controller:
-        s.start("controller", "--scene", scene)
-    s.connect()
-    s.wait_alive(
-        "sim",
-        *(["controller"] if controller else []),
-        *sensors,
-        *(["estimator"] if estimator else []),
-        timeout=60,
-    )
+    try:
+        s.start("sim", "--scene", scene, "--mode", mode)
+        for i, k in enumerate(sensors):
+            seeded = [] if seed is None else ["--seed", str(100 * seed + i)]
+            s.start(k, "--scene", scene, *seeded)
+        if estimator:
+            s.start("estimator", "--scene", scene, "--method", method, env=estimator_env)
+        if controller:
+            s.start("controller", "--scene", scene)
+        s.connect()
+        s.wait_alive(
+            "sim",
+            *(["controller"] if controller else []),
+            *sensors,
+            *(["estimator"] if estimator else []),
+            timeout=60,
+        )
+    except BaseException:
+        s.close()  # no service outlives a stack that did not come up
+        raise
     return s
 
 

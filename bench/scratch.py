@@ -32,7 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import progress, quick_arguments, table, write
-from closed_loop import Stack
+from closed_loop import stack_for
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -53,16 +53,11 @@ POLL = 0.05  # s between readings of controller/state (the loop runs on meanwhil
 def run(scene: str, sensors: list[str], method: str, robot: str) -> dict:
     cls = scene_class(scene)
     m, n = cls.feature_set().m, len(cls.task_names)
-    s = Stack(robot)
+    zeros = json.dumps([[0.0] * n] * m)
+    s = stack_for(
+        scene, "lockstep", sensors, method, robot=robot, estimator_env={"SENSORIMOTOR_A0": zeros}
+    )
     try:
-        s.start("sim", "--scene", scene, "--mode", "lockstep")
-        for k in sensors:
-            s.start(k, "--scene", scene)
-        zeros = json.dumps([[0.0] * n] * m)
-        s.start("estimator", "--scene", scene, "--method", method, env={"SENSORIMOTOR_A0": zeros})
-        s.start("controller", "--scene", scene)
-        s.connect()
-        s.wait_alive("sim", "controller", *sensors, "estimator", timeout=60)
         try:
             st, first = s.wait_converged(TIMEOUT, poll=POLL)
         except TimeoutError as exc:
