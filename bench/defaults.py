@@ -107,8 +107,8 @@ def loop_runs(make, sigma, seeds, gain, limit, misses=None):
     ]
 
 
-def loop_score(make, sigma, seeds, gain, limit, runs=None):
-    runs = loop_runs(make, sigma, seeds, gain, limit) if runs is None else runs
+def loop_score(runs):
+    """Mean steps over the seeds' runs, and the targets missed in all."""
     return float(np.mean([r[0] for r in runs])), int(sum(r[1] for r in runs))
 
 
@@ -134,7 +134,7 @@ def main() -> int:
             for regime, gain, limit in REGIMES:
                 misses: list[float] = []
                 runs = loop_runs(make, sigma, seeds, gain, limit, misses)
-                steps, missed = loop_score(make, sigma, seeds, gain, limit, runs)
+                steps, missed = loop_score(runs)
                 res[name][regime] = {
                     "steps": steps,
                     "failed_targets": missed,
@@ -195,7 +195,7 @@ def main() -> int:
         for name, make in UNITS.items():
             res[name] = {}
             for regime, gain, limit in REGIMES:
-                steps, missed = loop_score(make, sigma, seeds, gain, limit)
+                steps, missed = loop_score(loop_runs(make, sigma, seeds, gain, limit))
                 res[name][regime] = {"steps": steps, "failed_targets": missed}
             progress(f"σ={sigma} {name}: {res[name]}")
         units[str(sigma)] = res
