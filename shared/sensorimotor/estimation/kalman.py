@@ -254,7 +254,7 @@ class KalmanBroyden(Estimator):
             if self.gate_probability < 1.0:
                 chi2_quantile(self.gate_probability, k)
             if self.adapt_process_noise:
-                chi2_quantile(0.9999, k)
+                chi2_quantile(self.ADAPT_CLIP, k)
 
     # ------------------------------------------------------------------ public
     @property
@@ -387,21 +387,22 @@ class KalmanBroyden(Estimator):
         self.last_update = Update("updated", r, nu, S, nis, inflated)
         return self.last_update
 
-    #: adapt_process_noise: the running mean's rate, and the multiplier's gain and range.
-    ADAPT_RATE, ADAPT_GAIN, ADAPT_RANGE = 0.05, 0.1, (1e-3, 1e4)
+    #: adapt_process_noise: the running mean's rate, the multiplier's gain and range, and
+    #: the χ² quantile each sample's NIS is clipped at.
+    ADAPT_RATE, ADAPT_GAIN, ADAPT_RANGE, ADAPT_CLIP = 0.05, 0.1, (1e-3, 1e4), 0.9999
 
     def _adapt(self, nis: float, k: int) -> None:
         """Covariance matching for an untuned random walk: NIS/k has mean 1 while the
         filter is consistent, so its running mean ν̄ drives the multiplier s of Q̃::
 
-            ν̄ ← ν̄ + β (min(NIS, χ²_k(0.9999)) / k − ν̄),    s ← s · exp(κ (ν̄ − 1))
+            ν̄ ← ν̄ + β (min(NIS, χ²_k(``ADAPT_CLIP``)) / k − ν̄),    s ← s · exp(κ (ν̄ − 1))
 
         within ``ADAPT_RANGE`` (the clip keeps one outlier from opening it).  A Jacobian
         that changes as the robot moves (large steps across a curved map) makes the
         innovations larger than P predicts, and s grows until Â keeps up; a well-fitted
         one lets s shrink, and the estimate averages the noise.  For the next
         prediction (this one is made)."""
-        ratio = min(nis, chi2_quantile(0.9999, k)) / k
+        ratio = min(nis, chi2_quantile(self.ADAPT_CLIP, k)) / k
         self._nis_avg[0] += self.ADAPT_RATE * (ratio - self._nis_avg[0])
         lo, hi = self.ADAPT_RANGE
         self._q_scale[0] = float(
