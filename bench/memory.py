@@ -79,15 +79,6 @@ def relative_error(A, T, scale) -> float:
 PROBE_AMPLITUDE, PROBE_ACTIONS = 0.05, 300
 
 
-def estimate_at(L: Loop, x) -> np.ndarray:
-    """The Jacobian the method holds for pose x, in feature units: the units' own there,
-    a global method's current one."""
-    f = L.fusion
-    if f.estimator.needs_x:
-        return np.array(f.estimator.jacobian_at(x)) * f.fscale[:, None]
-    return f.jacobian()
-
-
 def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
     with Loop("beam", [("tracker", SensorSpec(seed=seed), {})], method=method) as L:
         visits, x_a, truth_a, held, at_c = [], None, None, None, None
@@ -96,7 +87,7 @@ def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
                 L.restart()
                 continue
             if k == len(TOUR) - 1 and method != "oracle":  # back home: what is held for A?
-                held = relative_error(estimate_at(L, x_a), truth_a, L.fusion.fscale)
+                held = relative_error(L.fusion.jacobian(x_a), truth_a, L.fusion.fscale)
             L.servo.set_target(REGIONS[region])
             start = len(L.errors)
             L.run(steps)
@@ -110,7 +101,7 @@ def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
                         break
                     L.step()
             if region == "C" and method != "oracle":  # what it learned of C, there
-                A = estimate_at(L, L.scene.x_target.copy())
+                A = L.fusion.jacobian(L.scene.x_target.copy())
                 at_c = relative_error(A, L.scene.ground_truth_jacobian(), L.fusion.fscale)
         return {
             "method": method,

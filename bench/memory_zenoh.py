@@ -133,10 +133,7 @@ def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
     live = replay.live_of(contents)
     res = replay.replay_method(cut, live, method)
     f = res.fusion
-    if f.estimator.needs_x:
-        A = np.array(f.estimator.jacobian_at(x_a)) * f.fscale[:, None]
-    else:
-        A = f.jacobian()
+    A = f.jacobian(x_a)  # the units' own at x_A; a global method's current one
     return {
         "method": method,
         "steps": legs,

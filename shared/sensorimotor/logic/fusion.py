@@ -559,10 +559,12 @@ class Fusion:
             if blank[j] and seen[j] < UNEXCITED_FRACTION * (hi[j] - lo[j])
         ]
 
-    def jacobian(self) -> np.ndarray:
-        """Â in feature units, at the current configuration, shape (m, n)."""
-        if self.x is not None and self.estimator.needs_x:
-            A = np.array(self.estimator.jacobian_at(self.x))
+    def jacobian(self, x=None) -> np.ndarray:
+        """Â in feature units, shape (m, n): at configuration ``x`` (default the current
+        one) for an estimator whose Â depends on it (``needs_x``), else its one Â."""
+        x = self.x if x is None else np.asarray(x, dtype=float)
+        if x is not None and self.estimator.needs_x:
+            A = np.array(self.estimator.jacobian_at(x))
         else:
             A = np.array(self.estimator.jacobian)
         return A * self.fscale[:, None]
@@ -684,8 +686,7 @@ class Fusion:
         # The robot has moved since: no old sample is differenced with a new one.
         est.forget()
         self.estimator = est
-        self.A_start = np.array(est.jacobian_at(self.x) if self.x is not None else est.jacobian)
-        self.A_start = self.A_start * self.fscale[:, None]
+        self.A_start = self.jacobian()
         self._x_whole = None
         for s in self.sensors.values():
             s.x_last = None
