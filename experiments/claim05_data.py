@@ -202,6 +202,7 @@ def run(ctx: Context) -> Result:
             "As the walk covers the box, each unit's statistics span more of its cell and "
             "its local error grows; Broyden's one Â follows the robot."
         )
+    g = BeamScene.priors.grid
     return Result(
         NUMBER,
         SLUG,
@@ -209,7 +210,7 @@ def run(ctx: Context) -> Result:
         scene="beam (n = 4, m = 2: κ, θ), MuJoCo",
         method=(
             f"{samples} random-walk samples from Â = 0; noise as the tracker's; the "
-            f"library's defaults for each method (grid 3⁴ = 81 units); "
+            f"library's defaults for each method (grid {g}⁴ = {g**4} units); "
             f"{len(ctx.report_seeds)} report seeds; nothing tuned"
         ),
         criteria=criteria,

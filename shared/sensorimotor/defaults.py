@@ -61,7 +61,7 @@ ESTIMATOR = {
 }
 
 #: Each estimation method's own parameters (``min_step`` comes from the scene's priors,
-#: ``P0`` and ``process_noise`` of the Kalman method too).
+#: ``P0`` and ``process_noise`` of the Kalman method too, and the units' ``grid``).
 METHODS = {
     "broyden": {"gain": 0.3},
     "gradient": {"rate": 0.5},
@@ -71,7 +71,7 @@ METHODS = {
         "gate_probability": 0.9999,
         "feature_process_noise": 0.0,
     },
-    "distributed": {"grid": 3, "rate": 0.5},
-    "combined": {"grid": 3, "rate": 0.5, "instant_weight": 1.0},
+    "distributed": {"rate": 0.5},
+    "combined": {"rate": 0.5, "instant_weight": 1.0},
     "parametric": {"solver": "rls", "rate": 1.0, "window": 50},
 }

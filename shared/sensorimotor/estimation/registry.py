@@ -112,7 +112,7 @@ def _units_method(name: str, combined: bool) -> Method:
     return Method(
         name,
         Distributed,
-        lambda pr: _with(name, min_step=pr.min_step),
+        lambda pr: _with(name, min_step=pr.min_step, grid=pr.grid),
         lambda A0, p, pr, ctx: _units(A0, p, pr, ctx, combined=combined),
         extras=("grid",),
     )

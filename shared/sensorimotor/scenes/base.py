@@ -94,12 +94,18 @@ class EstimatorPriors:
     box : (tuple, tuple)
         Lower and upper corners, in task coordinates, of the region the distributed
         method tiles with its units.
+    grid : int
+        Units per coordinate of that tiling (``grid``ⁿ units, σ the spacing between
+        them: 1 / (grid − 1) of the box).  Fine enough that a unit is local to the
+        regions a tour visits, coarse enough that a from-scratch model generalises, and
+        that ``estimator/state`` stays small (3⁶ units for the ultrasound's n = 6).
     """
 
     P0: tuple[float, ...]
     Q: tuple[float, ...]
     min_step: float
     box: tuple[tuple[float, ...], tuple[float, ...]]
+    grid: int = 3
 
 
 @dataclass(frozen=True)

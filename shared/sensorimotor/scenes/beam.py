@@ -59,6 +59,10 @@ PRIORS = EstimatorPriors(
     Q=(10.0, 10.0, 10.0, 0.1),
     min_step=1e-3,
     box=((0.42, -0.08, 0.2, -0.55), (0.6, 0.08, 0.4, 0.75)),
+    # 5⁴ = 625 units, σ a quarter of the box: ∂κ/∂p_x goes from −255 at home to −30
+    # within the box, and with 3 per axis (σ half the box) every unit learnt from
+    # every region and held none (bench/memory.py)
+    grid=5,
 )
 
 
