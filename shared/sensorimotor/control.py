@@ -14,6 +14,20 @@ exact law asks for u ≈ 1e8 times the error.  :func:`action` therefore says how
 conditioned Â is (``near_singular`` beyond ``NEAR_SINGULAR``) and, given a ``bound``
 per coordinate, scales u down to it, keeping its direction (clipping each coordinate
 alone, as a position interface does, would turn it).
+
+**At a workspace bound.**  Where the robot stands at a bound of its box and u pushes
+beyond it, the interface clips u_j to 0, and what is left of u is not the law's answer
+for the coordinates that can move: on the redundant beam it can raise the error (the
+minimum-norm u uses p_y for θ; with p_y clipped, its p_z and pitch parts alone took the
+error from 0.26 to 1.9).  :func:`action_in_box` solves the law again with those
+coordinates held, minimising ‖Â u + λ e‖ subject to u_j = 0 for every held j,
+
+    u_F = −λ Â_F⁺ e,   u_H = 0,
+
+Â_F the columns of the free coordinates (by the case that Â_F's shape gives: fewer free
+coordinates than features makes it the normal equation), until no free coordinate is
+pushed beyond its bound (the "saturation in the null space" of Flacco, De Luca and
+Khatib, 2012, here with the bound a hard stop rather than a velocity limit).
 """
 
 from __future__ import annotations
@@ -71,6 +85,44 @@ def action(
         if over > 1.0:
             u, bounded = u / over, True
     return Action(u, condition, condition > NEAR_SINGULAR, bounded)
+
+
+def pushed_beyond(x, u, lo, hi) -> np.ndarray:
+    """Per coordinate: +1 at its upper bound with u pushing beyond it, −1 at its lower
+    with u pushing below, else 0."""
+    return np.where((x >= hi) & (u > 0), 1, 0) - np.where((x <= lo) & (u < 0), 1, 0)
+
+
+def action_in_box(
+    A, y, y_star, gain: float, x, lo, hi, limit=None, damping: float = 0.0, bound=None
+) -> tuple[Action, np.ndarray]:
+    """:func:`action` with the coordinates that stand at a bound of the box [lo, hi] and
+    that u would push beyond it held (module notes): each time one is found, the law is
+    solved again without it.  Returns the action and the held coordinates (bool, (n,)).
+
+    When the free coordinates alone cannot solve the law (Â_F singular), or none is left
+    free, the last action found is returned, pushing beyond its bound where it does (the
+    interface then clips it, as it would have).  ValueError as :func:`action` for Â."""
+    A = check.matrix("A", A, (None, None))
+    n = A.shape[1]
+    x, lo, hi = (check.vector(k, v, n) for k, v in (("x", x), ("lo", lo), ("hi", hi)))
+    act = action(A, y, y_star, gain, limit, damping, bound)
+    held = np.zeros(n, dtype=bool)
+    b = None if bound is None else np.broadcast_to(np.asarray(bound, dtype=float), (n,))
+    while True:
+        push = (pushed_beyond(x, act.u, lo, hi) != 0) & ~held
+        if not push.any() or (held | push).all():
+            return act, held
+        free = ~(held | push)
+        try:
+            bf = None if b is None else b[free]
+            sub = action(A[:, free], y, y_star, gain, limit, damping, bf)
+        except ValueError:
+            return act, held
+        held = ~free
+        u = np.zeros(n)
+        u[free] = sub.u
+        act = Action(u, sub.condition, sub.near_singular, sub.bounded)
 
 
 def motor_action(A, y, y_star, gain: float, limit: float | None = None, damping: float = 0.0):

@@ -136,3 +136,78 @@ def test_the_servo_says_when_its_jacobian_is_near_singular():
     assert "near-singular (condition number 1e+08)" in report["reason"]
     assert np.max(np.abs(u)) == pytest.approx(2.0)  # the box's width, direction kept
     assert report["counts"]["near_singular"] == 1 and status == "converging"
+
+
+def test_at_a_bound_the_law_is_solved_again_for_the_free_coordinates():
+    """min ‖Â u + λ e‖ with u_j = 0 for the coordinate held at its bound: u_F = −λ Â_F⁺ e,
+    which still solves the features exactly (two free coordinates for two features),
+    where the clipped minimum-norm u would not."""
+    from sensorimotor.control import action, action_in_box
+
+    A = np.array([[2.0, 1.0, 0.2], [0.5, -0.4, 1.0]])
+    e = np.array([0.4, -0.2])
+    lo, hi = -np.ones(3), np.ones(3)
+    full = action(A, e, np.zeros(2), gain=0.5).u
+    assert full[0] < 0  # the minimum-norm law moves coordinate 0 down ...
+    x = np.array([-1.0, 0.2, 0.0])  # ... and it stands at its lower bound
+    act, held = action_in_box(A, e, np.zeros(2), 0.5, x, lo, hi)
+    np.testing.assert_array_equal(held, [True, False, False])
+    F = A[:, 1:]
+    want = -0.5 * F.T @ np.linalg.solve(F @ F.T, e)
+    np.testing.assert_allclose(act.u, [0.0, *want], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(A @ act.u, -0.5 * e, atol=1e-12)  # e' = (1 − λ) e exactly
+    clipped = full * [0.0, 1.0, 1.0]  # what the interface's clip would have left:
+    assert np.linalg.norm(A @ clipped + 0.5 * e) > 0.5 * np.linalg.norm(0.5 * e)  # far off
+    # away from the bounds, or pushed inwards, nothing is held and the law is action()'s
+    for inside in (np.zeros(3), np.array([1.0, 0.2, 0.0])):
+        act, held = action_in_box(A, e, np.zeros(2), 0.5, inside, lo, hi)
+        assert not held.any()
+        np.testing.assert_array_equal(act.u, full)
+
+
+def test_holding_coordinates_goes_on_until_none_is_pushed_and_stops_where_none_can_do():
+    from sensorimotor.control import action, action_in_box
+
+    # x0 held at its lower bound; the law on (x1, x2), square, then pushes x1 below its
+    # own (the full law moved it inwards), and x2 alone is the normal equation
+    A = np.array([[-1.2, -0.7, -0.1], [-0.9, -0.1, 0.1]])
+    e, x, lo, hi = np.array([0.0, -0.5]), np.array([-1.0, -1.0, 0.0]), -np.ones(3), np.ones(3)
+    assert action(A, e, np.zeros(2), 1.0).u[1] > 0
+    act, held = action_in_box(A, e, np.zeros(2), 1.0, x, lo, hi)
+    np.testing.assert_array_equal(held, [True, True, False])
+    a = A[:, 2]
+    np.testing.assert_allclose(act.u, [0.0, 0.0, -(a @ e) / (a @ a)])  # = 2.5
+    act, held = action_in_box(A, e, np.zeros(2), 1.0, x, lo, hi, bound=[1.0, 1.0, 0.25])
+    np.testing.assert_allclose(act.u, [0.0, 0.0, 0.25])
+    assert act.bounded
+    # the free coordinate has no effect on the feature: the law cannot do without the
+    # held one, and the full action comes back (the interface clips it, as before)
+    A = np.array([[1.0, 0.0]])
+    x, lo, hi = np.array([1.0, 0.0]), -np.ones(2), np.ones(2)
+    act, held = action_in_box(A, [-0.3], [0.0], 1.0, x, lo, hi)
+    assert not held.any()
+    np.testing.assert_allclose(act.u, action(A, [-0.3], [0.0], 1.0).u)
+    # every coordinate pushed beyond: nothing is left to solve with
+    act, held = action_in_box(np.eye(2), [-0.3, -0.3], [0.0, 0.0], 1.0, hi, lo, hi)
+    np.testing.assert_allclose(act.u, [0.3, 0.3])
+
+
+def test_the_servo_holds_a_pinned_coordinate_and_says_so():
+    from sensorimotor.logic.servo import Servo
+    from sensorimotor.messages import Features
+
+    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0)
+    y = np.array([8.0, -4.0])  # within the saturation (20 px × 1)
+    servo.on_features(Features("tracker", 0.0, 1, servo.features, y, np.ones(2), ""))
+    A = np.array([[10.0, 1.0], [2.0, 8.0]])
+    servo.on_jacobian(servo.features, servo.task, A)
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    assert np.linalg.solve(A, -y)[0] < 0
+    servo.on_state([-1.0, 0.0], lo, hi)  # x0 at its lower bound, the law pushes below
+    u, status = servo.action()
+    assert status == "converging"
+    a, mu = A[:, 1], servo.damping  # (damped least squares on the free column)
+    np.testing.assert_allclose(u, [0.0, -servo.gain * (a @ y) / (a @ a + mu * mu)], rtol=1e-12)
+    report = servo.report()
+    assert report["at_bounds"] == {servo.task[0]: "lower"}
+    assert "held there" in report["reason"] and report["counts"]["held_at_bounds"] == 1

@@ -560,6 +560,14 @@ def test_bad_targets_and_gains_are_named_and_counted():
     json.dumps(s.report())
 
 
+def held_law(A, y, y_star, gain, held):
+    """u = −λ Â_F⁺ e on the free columns F, 0 on the ``held`` ones (control.action_in_box)."""
+    free = np.setdiff1d(np.arange(A.shape[1]), held)
+    u = np.zeros(A.shape[1])
+    u[free] = motor_action(A[:, free], y, y_star, gain)
+    return u
+
+
 def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
     # the exact law (damping 0) is what the assertions below compare with
     s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, damping=0.0)
@@ -577,10 +585,15 @@ def test_a_coordinate_at_a_workspace_bound_that_u_pushes_beyond_is_named():
     x[3] = lo[3] if law[3] > 0 else hi[3]
     s.on_state(x, lo, hi)
     u, st = s.action()
-    np.testing.assert_allclose(u, law)  # the law itself is unchanged
+    # pz held, and the law solved again without it: exact for the three others
+    np.testing.assert_allclose(u, held_law(A_TRUE, [-4.0, -0.2], [-6.0, -0.3], 0.4, [2]))
+    np.testing.assert_allclose(A_TRUE @ u, -0.4 * np.array([2.0, 0.1]), atol=1e-12)
     side = "upper" if law[2] > 0 else "lower"
     assert st == "converging" and s.report()["at_bounds"] == {"pz": side}
-    assert s.reason == f"at a workspace bound that u pushes beyond (clipped): pz ({side})"
+    assert s.reason == (
+        "at a workspace bound that the law would push beyond (held there, the others "
+        f"solved without it): pz ({side})"
+    )
     s.on_state(x)  # a robot that states no box: nothing to name
     s.action()
     assert s.report()["at_bounds"] == {} and s.reason is None
@@ -623,9 +636,45 @@ def test_pinned_at_a_bound_without_progress_it_probes_inwards_once():
     where = f"pz ({'upper' if side > 0 else 'lower'})"
     assert s.counts["probes"] == 1
     assert s.reason == f"pinned at a workspace bound: probing inwards on {where}"
-    # and the count starts again: the next action is the law
+    # and the count starts again: the next action is the law (pz held)
     u, _ = act([-4.8, -0.24], 20)
-    np.testing.assert_allclose(u, motor_action(A_TRUE, [-4.8, -0.24], [-6.0, -0.3], 0.4))
+    np.testing.assert_allclose(u, held_law(A_TRUE, [-4.8, -0.24], [-6.0, -0.3], 0.4, [2]))
+
+
+def test_pinned_by_a_bound_the_box_does_not_state_it_probes_against_the_push():
+    """The beam's reach sphere clips inside the box: x stays put under the law's u, and
+    no coordinate is at the box.  The no-progress count then probes the coordinates the
+    interface did not move, against u, in turn; where the interface moves x by u, no
+    probe, however little the error falls."""
+    names, task = ["kappa", "theta"], ["px", "py", "pz", "pitch"]
+    lo, hi = np.array([-1.0, -1.0, -0.5, -2.0]), np.array([1.0, 1.0, 0.5, 2.0])
+    y = np.array([-4.0, -0.2])
+    for moves in (False, True):
+        s, _ = servo(target=[-6.0, -0.3], gain=0.4, limit=None, probe_after=3, probe_fraction=0.1)
+        s.on_jacobian(names, task, A_TRUE)
+        x, probes = np.zeros(4), []
+        law = motor_action(A_TRUE, y, [-6.0, -0.3], 0.4, damping=s.damping)
+        for k in range(10):
+            s.on_state(x, lo, hi)
+            s.on_features(reading("cam", 0.05 * k, k, names, y))  # no progress, ever
+            u, _ = s.action()
+            if "probing" in (s.reason or ""):
+                probes.append((k, u))
+            elif moves:
+                x = x + u  # the interface did as asked
+        assert s.report()["at_bounds"] == {}
+        if moves:
+            assert probes == [] and s.counts["probes"] == 0
+            continue
+        # the 5th and 10th actions: after each probe, one law action to see x not move,
+        # one to set the best error, then probe_after = 3 without progress
+        assert [k for k, _ in probes] == [4, 9]
+        for (_, probe), j in zip(probes, (0, 1), strict=True):
+            want = np.zeros(4)
+            want[j] = -np.sign(law[j]) * 0.1 * (hi[j] - lo[j])  # against the push, alone
+            np.testing.assert_allclose(probe, want)
+        assert s.reason.startswith("pinned at a workspace bound: probing inwards on py")
+        assert "a bound it does not state" in s.reason
 
 
 def test_pinned_in_two_coordinates_the_probes_take_them_in_turn():

@@ -69,18 +69,27 @@ it (a pose may be out of view).  A waypoint it cannot reach in ``TOUR_PATIENCE``
 (a joint limit short of the box) is skipped, and counted.
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
-and ``at_bounds`` name each task coordinate that sits at a bound while u pushes it
-beyond: the interface clips that part of u to nothing.  Pinned there, Â's column for
-that coordinate is never corrected (the coordinate does not move), and a wrong-signed
-one keeps the robot pinned for good.  So once ``probe_after`` actions of one stay at
-the bound have not brought the error 1% below its best, one action probes
-(:class:`BoundProbe`): one pinned coordinate steps inwards by ``probe_fraction`` of its
-box width, the others stay, and the estimator sees that column at work; pinned in
-several, the next probe takes the next of them, in turn.  (Stepping every pinned
-coordinate at once teaches Â only along their sum: on the planar arm, a wrong Â that had
-pinned the robot in a corner of its box was right along that sum, and took it back into
-the corner after every probe, for good.  Re-solving the law over the free coordinates
-alone, an active set, was tried too: it got a robot out of a corner no more often.)
+and ``at_bounds`` name each task coordinate that sits at a bound while the law's u
+would push it beyond.  The interface would clip that part of u to nothing, and what is
+left is not the law's answer for the others (on the redundant beam it raised the
+error from 0.26 to 1.9), so the coordinate is held and the law solved again for the
+free ones (:func:`~sensorimotor.control.action_in_box`: min ‖Â u + λ ē‖ with u_j = 0
+for the held).  Pinned there, Â's column for that coordinate is never corrected (the
+coordinate does not move), and a wrong-signed one keeps the robot pinned for good.  So
+once ``probe_after`` actions of one stay at the bound have not brought the error 1%
+below its best, one action probes (:class:`BoundProbe`): one pinned coordinate steps
+inwards by ``probe_fraction`` of its box width, the others stay, and the estimator sees
+that column at work; pinned in several, the next probe takes the next of them, in turn.
+(Stepping every pinned coordinate at once teaches Â only along their sum: on the
+planar arm, a wrong Â that had pinned the robot in a corner of its box was right along
+that sum, and took it back into the corner after every probe, for good.  Holding the
+pinned coordinates alone gets a robot out of a corner no more often: that is the
+probe's work.)  A bound the box does not state (the beam's reach sphere, inside the
+box) pins the same way, seen as the law's last u that the interface did not carry out
+(x moved by less than a tenth of it: x is the commanded pose, which moves by u exactly
+unless clipped); with no coordinate at the box, those are the ones probed, against
+the push.  (With the held law, the wrong-signed corner of ``test_recovery`` ended on
+the reach sphere, unmoved for 700 actions at 0.8 e₀, until these probes got it out.)
 """
 
 from __future__ import annotations
@@ -94,7 +103,7 @@ import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor import defaults
-from sensorimotor.control import action
+from sensorimotor.control import action, action_in_box, pushed_beyond
 from sensorimotor.maths import sat
 from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
@@ -215,6 +224,7 @@ class Servo:
                 "tour_skipped",
                 "tours",
                 "near_singular",
+                "held_at_bounds",
                 "rejected_targets",
                 "rejected_jacobians",
                 "errors",
@@ -254,6 +264,8 @@ class Servo:
         self.e0_norm: float | None = None
         self.status, self.reason = "holding", "no features yet"
         self.last_u = np.zeros(self.n)
+        # (x, u) of the last action that was the law's, for what the interface did with it
+        self._law_from: tuple[np.ndarray, np.ndarray] | None = None
         self.conditioning: dict[str, Any] | None = None  # of Â at the last action
         self.gain = self.limit = self.damping = None
         self.set_gains(gain=gain, limit=limit, damping=damping)
@@ -686,16 +698,18 @@ class Servo:
         # No action longer than the box in any coordinate, its direction kept: near a
         # singular Â the law's u is huge, and clipping each coordinate would turn it.
         width = None if self.bounds is None else self.bounds[1] - self.bounds[0]
+        bound = None if width is None or not (width > 0).all() else width
+        held = None
         try:
-            act = action(
-                self.A,
-                e_bar,
-                np.zeros(self.m),
-                self.gain,
-                None,
-                self.damping,
-                bound=None if width is None or not (width > 0).all() else width,
-            )
+            if self.bounds is None or self.x is None:
+                act = action(self.A, e_bar, np.zeros(self.m), self.gain, None, self.damping, bound)
+            else:
+                # the coordinates at a bound that u would push beyond are held, and the
+                # law solved again for the others (control.action_in_box)
+                act, held = action_in_box(
+                    self.A, e_bar, np.zeros(self.m), self.gain, self.x, *self.bounds,
+                    damping=self.damping, bound=bound,
+                )  # fmt: skip
         except ValueError as exc:
             self.counts["errors"] += 1
             return self._hold(np.zeros(self.n), "holding", str(exc))
@@ -707,12 +721,18 @@ class Servo:
         }
         self.counts["near_singular"] += act.near_singular
         sides = None
-        if self.bounds is not None and self.x is not None:
-            sides = BoundProbe.pinned(self.x, u, *self.bounds)
+        if held is not None:
+            # pinned: held at a bound, or (when the law could not do without it) pushed
+            lo, hi = self.bounds
+            sides = np.where(held & (self.x >= hi), 1, 0) - np.where(held & (self.x <= lo), 1, 0)
+            sides = np.where(sides != 0, sides, pushed_beyond(self.x, u, lo, hi))
+            self.counts["held_at_bounds"] += bool(held.any())
             self.at_bounds = {
                 self.task[j]: "upper" if sides[j] > 0 else "lower" for j in np.flatnonzero(sides)
             }
-        at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items())
+        kept = set() if held is None else {self.task[j] for j in np.flatnonzero(held)}
+        at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k in kept)
+        clipped = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k not in kept)
         norm = float(np.linalg.norm(e))
         # converged below the fraction; converging again only above twice it (hysteresis,
         # so that noise at the threshold does not flap the status)
@@ -723,11 +743,20 @@ class Servo:
         self.converged_relative = norm <= slack * self.converged_fraction * self.e0_norm
         self.within_tolerance = bool(np.all(np.abs(e) <= slack * tol))
         done = self.converged_relative or self.within_tolerance
+        blocked = self._blocked()
+        if sides is not None and not sides.any() and blocked.any():
+            # pinned by a bound the box does not state (the beam's reach sphere, a joint
+            # limit): the interface did not move these coordinates as the law asked
+            sides = blocked
         if sides is None:
             self._bound_probe.reset()
         elif (probe := self._bound_probe.step(sides, *self.bounds, norm, done)) is not None:
-            name = self.task[int(np.flatnonzero(probe)[0])]
-            why = f"pinned at a workspace bound: probing inwards on {name} ({self.at_bounds[name]})"
+            j = int(np.flatnonzero(probe)[0])
+            name = self.task[j]
+            where = self.at_bounds.get(name) or (
+                "the interface did not move it as asked: a bound it does not state"
+            )
+            why = f"pinned at a workspace bound: probing inwards on {name} ({where})"
             return self._emit(probe, "converging", why, "probes")
         self.status = "converged" if done else "converging"
         reasons = []
@@ -740,10 +769,16 @@ class Servo:
                 + ("; the action is scaled down to the box" if act.bounded else "")
             )
         if at:
-            reasons.append(f"at a workspace bound that u pushes beyond (clipped): {at}")
+            reasons.append(
+                f"at a workspace bound that the law would push beyond (held there, the "
+                f"others solved without it): {at}"
+            )
+        if clipped:
+            reasons.append(f"at a workspace bound that u pushes beyond (clipped): {clipped}")
         self.reason = "; ".join(reasons) or None
         self.counts["commands"] += 1
         self.last_u = u
+        self._law_from = None if self.x is None else (self.x.copy(), u.copy())
         if self.x is not None:
             self.x_good = self.x.copy()  # every feature was measured here
         return u, self.status
@@ -770,7 +805,7 @@ class Servo:
         self.status = "recovering"
         self.reason = f"lost {why}; going back to the last pose where every feature was measured"
         self.counts["recovering"] += 1
-        self.last_u = back
+        self.last_u, self._law_from = back, None
         return back, self.status
 
     def _tolerance_report(self) -> list[float] | None:
@@ -855,7 +890,18 @@ class Servo:
         self.status, self.reason = status, reason
         self.counts[counter] += 1
         self.last_u = u
+        self._law_from = None
         return u, status
+
+    def _blocked(self) -> np.ndarray:
+        """Per coordinate, the sign of the last law action's u where the interface moved
+        x by less than a tenth of it (x is the commanded pose: it moves by u exactly
+        unless the interface clipped), else 0."""
+        if self._law_from is None or self.x is None:
+            return np.zeros(self.n, dtype=int)
+        x0, u0 = self._law_from
+        cut = (np.abs(u0) > 0) & (np.abs(self.x - x0) < 0.1 * np.abs(u0))
+        return np.where(cut, np.sign(u0), 0).astype(int)
 
     def _hold(self, u, status, reason):
         return self._emit(u, status, reason, "holds")
@@ -946,11 +992,9 @@ class BoundProbe:
         self._count = _NoProgress(consecutive=False)
         self._turn = 0  # probes so far: which pinned coordinate is next
 
-    @staticmethod
-    def pinned(x, u, lo, hi) -> np.ndarray:
-        """Per coordinate: +1 at its upper bound with u pushing beyond, −1 at its lower
-        with u pushing below, else 0."""
-        return np.where((x >= hi) & (u > 0), 1, 0) - np.where((x <= lo) & (u < 0), 1, 0)
+    #: Per coordinate: +1 at its upper bound with u pushing beyond, −1 at its lower
+    #: with u pushing below, else 0 (:func:`~sensorimotor.control.pushed_beyond`).
+    pinned = staticmethod(pushed_beyond)
 
     def reset(self) -> None:
         self._count.reset()
