@@ -60,16 +60,18 @@ def stack_for(
     controller=True,
     seed=None,
     estimator_env=None,
+    sensor_args=None,
 ):
     """The stack, connected and alive; ``seed``: the sensors' noise seeds are
     100·seed + their place (default: each sensor's own); ``estimator_env``: settings of
-    the estimator's from the environment (``SENSORIMOTOR_A0``)."""
+    the estimator's from the environment (``SENSORIMOTOR_A0``); ``sensor_args``: more
+    arguments of a sensor kind's service (``{"camera": ["--option", "output=..."]}``)."""
     s = Stack(robot)
     try:
         s.start("sim", "--scene", scene, "--mode", mode)
         for i, k in enumerate(sensors):
             seeded = [] if seed is None else ["--seed", str(100 * seed + i)]
-            s.start(k, "--scene", scene, *seeded)
+            s.start(k, "--scene", scene, *seeded, *(sensor_args or {}).get(k, []))
         if estimator:
             s.start("estimator", "--scene", scene, "--method", method, env=estimator_env)
         if controller:
@@ -86,6 +88,24 @@ def stack_for(
         s.close()  # no service outlives a stack that did not come up
         raise
     return s
+
+
+def converged_then_read(s, timeout: float, poll: float) -> tuple:
+    """Wait for the stack's loop to converge (``LocalStack.wait_converged``; a timeout is
+    said, and gives None, None), then read the estimator's state and the sim's true
+    Jacobian; the stack is closed either way.  Returns (controller state, its counts at
+    the first converged reading, estimator state, sim/jacobian)."""
+    try:
+        try:
+            st, first = s.wait_converged(timeout, poll=poll)
+        except TimeoutError as exc:
+            progress(str(exc))
+            st = first = None
+        _, est = s.query("estimator/state?format=json")
+        _, truth = s.query("sim/jacobian?format=json")
+    finally:
+        s.close()
+    return st, first, est, truth
 
 
 def lockstep_rate(sensor: str, seconds: float) -> float:

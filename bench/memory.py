@@ -7,13 +7,11 @@ From home, the targets are the features of three poses actually reached (A, B, C
 beam bent three ways, with ∂κ/∂p_x of about −155, −78 and −28 where home has −255),
 then the sim restarts at home (as a restarted sim service does: the estimators keep
 what they learned), then A again: the return to A is the same leg as the first visit,
-from the same pose, so that its steps compare the models alone.  (A return from C is a
-longer path in feature space, 26 → 28 steps with the units and more with any model; a
-return from "home" reached by servoing starts from another pose of the redundant arm,
-and saved the true model 3 steps as well.)
-For each method and seed:
+from the same pose, so that its steps compare the models alone.  The units are the
+beam's default, 5⁴ on its box (σ a quarter of the box).  For each method and seed:
 
-- steps to within 5% of the error on each leg (median of the next 5 steps);
+- steps to within 5% of the error on each leg (median of the next 5 steps), every
+  action counted (the controller's exploring probes too);
 - on the return, before the robot moves: the relative error ‖Â(x_A) − A_true(x_A)‖ /
   ‖A_true(x_A)‖ of the Jacobian the method holds for region A: the units' own at x_A,
   the global methods' current one (learned last at C); A_true from sim's finite
@@ -21,21 +19,25 @@ For each method and seed:
 - at the end of the visit to C, the error of what the method holds for C against C's
   own truth (C's Jacobian differs from A's by 1.1, relative: a global estimate that
   has learned C holds A no better);
-- the oracle (the true Jacobian every step) gives each leg's steps with a perfect model.
+- the oracle (the true Jacobian every step) gives each leg's steps with a perfect model
+  (not a lower bound: the arm is redundant, and another Jacobian takes another path).
 
-Two protocols.  **Servoing only**: no method learns the regions (at C, errors of 1 and
-more), and a global estimate's "held" A is near A's truth because it never learned C;
-its number then depends on how long each leg dwells (Broyden's degrades while it
-stands converged: 0.26 with legs of 35 steps, 0.44–0.48 with 100).  **With local
-observations**, the paper's way of placing units "after local sensory observations":
-at each region, once its leg is over, the controller's tour of that one pose (n
-orthogonal probes, out and back), so that every method learns each region, and a
-global estimate that learned C has let A go.  It shows what the servo-only tour hides:
-the global methods learn C (Kalman 0.43, Broyden 0.75 at C) and let A go (1.18,
-0.74), and the units hold A better (0.55) but worse than without the probes (0.27),
-and then never get back to A within the leg.  Likely (not shown) because the units
-are not local: their σ is half the box (a grid of 3 per axis), so the probes at B and
-C move A's units too.
+Two protocols.
+
+**Servoing only**, from the scene's A0: the law alone teaches the models, and it
+excites little: no method learns the regions (at C, errors of 1 and more), and a
+global estimate's "held" A is near A's truth because it never learned C; its number
+then depends on how long each leg dwells (Broyden's degrades while it stands
+converged: 0.26 with legs of 35 steps, 0.44–0.48 with 100).  The scene's A0 is near
+the truth at home, so the first visit is nearly the oracle's already, and a return
+can save only a few steps.
+
+**From scratch, with local observations**, the paper's claim: A0 = 0 (the controller
+explores before it servos), and at each region, once its leg is over, the
+controller's tour of that one pose (n orthogonal probes, out and back), the "local
+sensory observations" the paper places its units after.  Every method then learns
+each region, and a global estimate that learned C has let A go; the first visit
+builds the model from nothing, and the return shows what was kept of it.
 
 Writes bench/results/memory.json.
 """
@@ -79,8 +81,15 @@ def relative_error(A, T, scale) -> float:
 PROBE_AMPLITUDE, PROBE_ACTIONS = 0.05, 300
 
 
-def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
-    with Loop("beam", [("tracker", SensorSpec(seed=seed), {})], method=method) as L:
+#: The two protocols (module notes): (name, from scratch and probed at each region).
+PROTOCOLS = (("servo", False), ("scratch", True))
+
+
+def tour(method: str, seed: int, steps: int, probe: bool = False, params=None) -> dict:
+    """One method's tour; ``probe``: from A0 = 0, with a one-pose tour at each region."""
+    sensors = [("tracker", SensorSpec(seed=seed), {})]
+    A0 = "zeros" if probe else None
+    with Loop("beam", sensors, method=method, params=params, A0=A0) as L:
         visits, x_a, truth_a, held, at_c = [], None, None, None, None
         for k, region in enumerate(TOUR):
             if region == "restart":
@@ -105,7 +114,7 @@ def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
                 at_c = relative_error(A, L.scene.ground_truth_jacobian(), L.fusion.fscale)
         return {
             "method": method,
-            "protocol": "probed" if probe else "servo",
+            "protocol": "scratch" if probe else "servo",
             "seed": seed,
             "steps": dict(
                 zip([f"{r}{i}" for i, r in enumerate(TOUR) if r != "restart"], visits, strict=True)
@@ -118,36 +127,37 @@ def tour(method: str, seed: int, steps: int, probe: bool = False) -> dict:
         }
 
 
+def median(runs: list[dict], key: str) -> tuple[float | None, int]:
+    """The median of ``key`` over the runs that have one, and how many have none."""
+    v = [r[key] for r in runs if r[key] is not None]
+    return (float(np.median(v)) if v else None), len(runs) - len(v)
+
+
+def steps_cell(runs: list[dict], key: str) -> str:
+    """A median number of steps, with the runs that never converged."""
+    v, never = median(runs, key)
+    return "never" if v is None else f"{v:.1f}" + (f" ({never} never)" if never else "")
+
+
 def summarise(runs: list[dict], seeds: int, probe: bool) -> tuple[str, dict]:
     """The table of one protocol's runs (medians over seeds), and its claims."""
     rows = []
     for method in METHODS:
         res = [r for r in runs if r["method"] == method]
-
-        def med(key, res=res):
-            v = [r[key] for r in res if r[key] is not None]
-            return (float(np.median(v)) if v else None), sum(r[key] is None for r in res)
-
-        first, f_miss = med("first_visit")
-        back, b_miss = med("return")
-
-        def cell(v, miss):
-            return "never" if v is None else f"{v:.1f}" + (f" ({miss} never)" if miss else "")
-
         rows.append(
             [
                 method,
-                cell(first, f_miss),
-                cell(back, b_miss),
-                med("held_error_at_A")[0],
-                med("error_at_C")[0],
+                steps_cell(res, "first_visit"),
+                steps_cell(res, "return"),
+                median(res, "held_error_at_A")[0],
+                median(res, "error_at_C")[0],
             ]
         )
     how = (
-        f"with local observations (at each region, n probes of {PROBE_AMPLITUDE:g} of the "
-        "box, out and back)"
+        f"from A0 = 0, with local observations (at each region, n probes of "
+        f"{PROBE_AMPLITUDE:g} of the box, out and back)"
         if probe
-        else "servoing only"
+        else "from the scene's A0, servoing only"
     )
     text = table(
         f"beam, tracker, {how}: the tour {' → '.join(TOUR)} from home (the sim restarts at "
@@ -166,7 +176,7 @@ def summarise(runs: list[dict], seeds: int, probe: bool) -> tuple[str, dict]:
         [r[k] for r in runs if r["method"] == "distributed" and r[k] is not None]
         for k in ("first_visit", "return")
     )
-    tag = " (with local observations)" if probe else ""
+    tag = " (from scratch, with local observations)" if probe else ""
     claims = {
         "on the return the distributed units' Jacobian for A is nearer the truth than "
         f"Broyden's and Kalman's{tag}": by["distributed"][3]
@@ -183,11 +193,11 @@ def main() -> int:
     quick, seeds = quick_arguments(__doc__)
     steps = 60 if quick else 100
     runs, tables, claims = [], [], {}
-    for probe in (False, True):
+    for name, probe in PROTOCOLS:
         these = []
         for method in METHODS:
             for seed in seeds:
-                progress(f"{'probed' if probe else 'servo'}: {method} seed {seed}")
+                progress(f"{name}: {method} seed {seed}")
                 these.append(tour(method, seed, steps, probe))
         text, held = summarise(these, len(seeds), probe)
         runs += these

@@ -3,12 +3,15 @@ measured from a recording of each run (the recorder, then offline).
 
     python bench/memory_zenoh.py [--quick]
 
-The tour of bench/memory.py from a plain client: for each method a fresh lockstep beam
-stack (sim, tracker, estimator, controller, and the recorder), targets A, B, C put on
-``controller/target`` one after the other (each until the controller says converged),
-then the sim stopped, A put, and the sim started again (at home: the estimator keeps
-its model, as after any sim restart), so that the return is the first visit's own leg.
-From the recording:
+The tour of bench/memory.py from a plain client, in both its protocols: for each
+method a fresh lockstep beam stack (sim, tracker, estimator, controller, and the
+recorder), targets A, B, C put on ``controller/target`` one after the other (each until
+the controller says converged), then the sim stopped, A put, and the sim started again
+(at home: the estimator keeps its model, as after any sim restart), so that the return
+is the first visit's own leg.  From scratch (the second protocol), the estimator starts
+from A0 = 0 (``SENSORIMOTOR_A0``), and after each leg but the last the client asks the
+controller for its tour of the one pose it stands at (``controller/control {"op":
+"explore", "poses": 1, ...}``) and waits for it to end.  From the recording:
 
 - steps per leg: robot states from the put until the scaled error ‖(y − y*)/s‖ of the
   tracker's features is within 5% of the leg's first (median of 5), as in process;
@@ -35,7 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import progress, table, write
-from memory import REGIONS, relative_error
+from memory import PROBE_AMPLITUDE, PROTOCOLS, REGIONS, median, relative_error, steps_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
@@ -53,9 +56,13 @@ def controller(stack) -> dict:
     return st if ok else {}
 
 
-def run_tour(method: str, path: Path, steps: int) -> dict[str, float]:
-    """One method's tour; returns the recorder's log times (s) of each put."""
+def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> dict[str, float]:
+    """One method's tour (``scratch``: from A0 = 0, a one-pose tour after each leg but
+    the last); returns the recorder's log times (s) of each put."""
     stack = LocalStack("mz" + method[:4], quiet=True)
+    estimator_env = None
+    if scratch:
+        estimator_env = {"SENSORIMOTOR_A0": json.dumps([[0.0] * 4] * 2)}
     puts = {}
     try:
         stack.start("router")
@@ -64,7 +71,7 @@ def run_tour(method: str, path: Path, steps: int) -> dict[str, float]:
         stack.wait_alive("recorder", timeout=30)
         stack.start("sim", "--scene", "beam", "--mode", "lockstep")
         stack.start("tracker", "--scene", "beam")
-        stack.start("estimator", "--scene", "beam", "--method", method)
+        stack.start("estimator", "--scene", "beam", "--method", method, env=estimator_env)
         stack.start("controller", "--scene", "beam")
         stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=90)
         wait_for(lambda: controller(stack).get("features") is not None, 60, "the loop")
@@ -89,10 +96,27 @@ def run_tour(method: str, path: Path, steps: int) -> dict[str, float]:
                     break
                 time.sleep(0.2)
             time.sleep(steps * 0.01)  # a little more, for the window of the count
+            if scratch and k < 4:
+                local_observations(stack, method)
         stack.query("recorder/control", json.dumps({"op": "stop"}))
     finally:
         stack.close()
     return puts
+
+
+def local_observations(stack, method: str) -> None:
+    """The controller's tour of the pose it stands at (n probes, out and back), to its end."""
+    body = {"op": "explore", "poses": 1, "amplitude": PROBE_AMPLITUDE}
+    ok, out = stack.query("controller/control", json.dumps(body), timeout=5.0)
+    if not ok or not out.get("ok", False):
+        raise RuntimeError(f"{method}: the controller refused the tour: {out}")
+    deadline = time.monotonic() + LEG_TIMEOUT
+    while controller(stack).get("tour") is not None:
+        if time.monotonic() > deadline:
+            stack.query("controller/control", json.dumps({"op": "explore", "cancel": True}))
+            progress(f"{method}: the tour did not end in {LEG_TIMEOUT:.0f} s (cancelled)")
+            break
+        time.sleep(0.2)
 
 
 def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
@@ -145,43 +169,28 @@ def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
     }
 
 
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="one run of each method")
-    ap.add_argument("--runs", type=int, default=3, help="runs of each method (3)")
-    a = ap.parse_args(argv)
-    runs_per = 1 if a.quick else a.runs
-    steps = 40
-    rows, runs = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for method in METHODS:
-            mine = []
-            for k in range(runs_per):
-                progress(f"{method}: the tour over Zenoh, run {k + 1}/{runs_per}")
-                path = Path(tmp) / f"{method}{k}.mcap"
-                mine.append(analyse(path, method, run_tour(method, path, steps)))
-            runs += mine
-
-            def med(key, mine=mine):
-                v = [r[key] for r in mine if r[key] is not None]
-                return float(np.median(v)) if v else None
-
-            exact = sum(
-                r["replay_vs_live"] is not None and r["replay_vs_live"] <= 1e-9 for r in mine
-            )
-            rows.append(
-                [
-                    method,
-                    med("first_visit"),
-                    med("return"),
-                    med("held_error_at_A"),
-                    f"{exact} of {len(mine)}",
-                ]
-            )
+def summarise(runs: list[dict], protocol: str, runs_per: int) -> tuple[str, dict]:
+    """One protocol's table (medians over runs) and its two claims."""
+    rows = []
+    for method in METHODS:
+        mine = [r for r in runs if r["method"] == method]
+        exact = sum(r["replay_vs_live"] is not None and r["replay_vs_live"] <= 1e-9 for r in mine)
+        rows.append(
+            [
+                method,
+                steps_cell(mine, "first_visit"),
+                steps_cell(mine, "return"),
+                median(mine, "held_error_at_A")[0],
+                f"{exact} of {len(mine)}",
+            ]
+        )
+    how = (
+        "from A0 = 0, with local observations (a one-pose tour after each leg)"
+        if protocol == "scratch"
+        else "from the scene's A0, servoing only"
+    )
     text = table(
-        f"beam over Zenoh (lockstep, tracker): the tour A → B → C → sim restart → A, "
+        f"beam over Zenoh (lockstep, tracker), {how}: the tour A → B → C → sim restart → A, "
         f"{runs_per} runs each (medians)",
         [
             "method",
@@ -193,17 +202,48 @@ def main(argv=None) -> int:
         rows,
     )
     by = {r[0]: r for r in rows}
-    d = by["distributed"]
+    units = [r for r in runs if r["method"] == "distributed"]
+    first = [r["first_visit"] for r in units]
+    back = [r["return"] for r in units]
+    tag = " (from scratch, with local observations)" if protocol == "scratch" else ""
     claims = {
         "on the return the distributed units' Jacobian for A is nearer the truth than "
-        "Broyden's and Kalman's": d[3] < min(by["broyden"][3], by["kalman"][3]),
-        "the distributed units' return to A takes fewer steps than their first visit": (
-            d[1] is not None and d[2] is not None and d[2] < d[1]
+        f"Broyden's and Kalman's{tag}": by["distributed"][3]
+        < min(by["broyden"][3], by["kalman"][3]),
+        # (a visit that never converged counts against it)
+        f"the distributed units' return to A takes fewer steps than their first visit{tag}": (
+            None not in first + back and bool(np.median(back) < np.median(first))
         ),
     }
+    return text, claims
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one run of each method")
+    ap.add_argument("--runs", type=int, default=3, help="runs of each method (3)")
+    a = ap.parse_args(argv)
+    runs_per = 1 if a.quick else a.runs
+    steps = 40
+    runs, tables, claims = [], [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for protocol, scratch in PROTOCOLS:
+            these = []
+            for method in METHODS:
+                for k in range(runs_per):
+                    progress(f"{protocol}: {method}, the tour over Zenoh, run {k + 1}/{runs_per}")
+                    path = Path(tmp) / f"{protocol}-{method}{k}.mcap"
+                    r = analyse(path, method, run_tour(method, path, steps, scratch))
+                    these.append({**r, "protocol": protocol})
+            text, held = summarise(these, protocol, runs_per)
+            runs += these
+            tables.append(text)
+            claims |= held
     for k, v in claims.items():
         print(f"  {k}: {'holds' if v else 'does NOT hold'}")
-    write("memory_zenoh", {"runs": runs, "tables": [text], "targets": claims})
+    write("memory_zenoh", {"runs": runs, "tables": tables, "targets": claims})
     return 0
 
 

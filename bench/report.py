@@ -69,6 +69,11 @@ BENCHMARKS = {
         "the ultrasound's tissue stiffness from the structure-based model over Zenoh, "
         "against the sim's truth, at nominal and doubled",
     ),
+    "omega": (
+        "python bench/omega.py",
+        "the ultrasound's ω loop over Zenoh (m = 5, the probe's 3-D orientation), with the "
+        "structure-based model: convergence and its physical parameters",
+    ),
     "scratch": (
         "python bench/scratch.py",
         "from A0 = 0 over Zenoh, every scene: the controller's exploring probes, then the "

@@ -32,7 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import progress, quick_arguments, table, write
-from closed_loop import stack_for
+from closed_loop import converged_then_read, stack_for
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -57,16 +57,7 @@ def run(scene: str, sensors: list[str], method: str, robot: str) -> dict:
     s = stack_for(
         scene, "lockstep", sensors, method, robot=robot, estimator_env={"SENSORIMOTOR_A0": zeros}
     )
-    try:
-        try:
-            st, first = s.wait_converged(TIMEOUT, poll=POLL)
-        except TimeoutError as exc:
-            progress(str(exc))
-            st = first = None
-        _, est = s.query("estimator/state?format=json")
-        _, truth = s.query("sim/jacobian?format=json")
-    finally:
-        s.close()
+    st, first, est, truth = converged_then_read(s, TIMEOUT, POLL)
     A, T = np.asarray(est["jacobian"], dtype=float), np.asarray(truth["jacobian"], dtype=float)
     big = np.abs(T) > 0.05 * np.abs(T).max()
     stuck = [cls.task_names[j] for j in range(n) if big[:, j].any() and not A[:, j].any()]
