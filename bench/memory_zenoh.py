@@ -15,13 +15,16 @@ controller for its tour of the one pose it stands at (``controller/control {"op"
 
 - steps per leg: robot states from the put until the scaled error ‖(y − y*)/s‖ of the
   tracker's features is within 5% of the leg's first (median of 5), as in process;
-- the error of the Jacobian held for A when the return starts: the recording replayed
-  through the live estimator's own code (it reproduces the live Jacobians exactly) up
-  to the return's put, then the estimate at x_A (the units' own there; the global
-  methods' current one) against the sim's sampled truth at the end of the first visit;
-  "replay = live" counts the runs whose replay gave the live Jacobians exactly (around
-  the sim's restart, the new sim's first states and the tracker's last features of the
-  old one can reach the estimator and the recorder in different orders).
+- the error of the Jacobian held for A when the return starts: from the live
+  ``estimator/state``, queried once the sim has stopped (the units' own at x_A, the
+  nearest centre as they choose it; the global methods' one Â), against the sim's
+  sampled truth at the end of the first visit;
+- the same from the recording replayed through the live estimator's own code up to the
+  return's put (``replayed_error_at_A`` in the JSON); "replay = live" counts the runs
+  whose replay gave the live Jacobians exactly (around the sim's restart, the new sim's
+  first states and the tracker's last features of the old one can reach the estimator
+  and the recorder in different orders, and a replay that differs there holds another
+  A: hence the live query).
 
 Writes bench/results/memory_zenoh.json.
 """
@@ -45,6 +48,7 @@ sys.path.insert(0, str(ROOT / "shared"))
 from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, decode_any  # noqa: E402
 from sensorimotor.recording import mcapfile, replay  # noqa: E402
+from sensorimotor.scenes import BeamScene  # noqa: E402
 from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
 
 METHODS = ("distributed", "broyden", "kalman")
@@ -56,9 +60,10 @@ def controller(stack) -> dict:
     return st if ok else {}
 
 
-def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> dict[str, float]:
+def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tuple[dict, dict]:
     """One method's tour (``scratch``: from A0 = 0, a one-pose tour after each leg but
-    the last); returns the recorder's log times (s) of each put."""
+    the last); returns the recorder's log times (s) of each put, and the live
+    ``estimator/state`` once the sim has stopped, before the return."""
     stack = LocalStack("mz" + method[:4], quiet=True)
     estimator_env = None
     if scratch:
@@ -78,6 +83,10 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> dict
         for k, region in enumerate(("A", "B", "C", "restart", "A")):
             if region == "restart":
                 stack.stop("sim")
+                time.sleep(0.5)  # (the estimator's last samples of the old sim)
+                ok, held = stack.query("estimator/state?format=json")
+                if not ok:
+                    raise RuntimeError(f"{method}: no estimator state: {held}")
                 continue
             target = list(REGIONS[region])
             puts[f"{region}{k}"] = time.time()
@@ -101,7 +110,7 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> dict
         stack.query("recorder/control", json.dumps({"op": "stop"}))
     finally:
         stack.close()
-    return puts
+    return puts, held
 
 
 def local_observations(stack, method: str) -> None:
@@ -119,7 +128,21 @@ def local_observations(stack, method: str) -> None:
         time.sleep(0.2)
 
 
-def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
+def live_jacobian_at(state: dict, x) -> np.ndarray:
+    """What the live estimator held at configuration ``x``, from its ``estimator/state``:
+    the units' own there (the nearest in units of the beam's box, as they choose it, in
+    feature units), a global method's one Â."""
+    units = state.get("units")
+    if units is None:
+        return np.asarray(state["jacobian"], dtype=float)
+    lo, hi = (np.asarray(b, dtype=float) for b in BeamScene.priors.box)
+    C = np.asarray(units["centres"], dtype=float)
+    w = int(np.argmin((((C - np.asarray(x)) / (hi - lo)) ** 2).sum(1)))
+    scale = np.asarray(BeamScene.feature_set().scale, dtype=float)
+    return np.asarray(units["jacobians"][w], dtype=float) * scale[:, None]
+
+
+def analyse(path: Path, method: str, puts: dict[str, float], held: dict) -> dict:
     contents = mcapfile.read(path)
     scale = None
     states, feats, truth = [], [], []
@@ -163,7 +186,8 @@ def analyse(path: Path, method: str, puts: dict[str, float]) -> dict:
         "steps": legs,
         "first_visit": legs[first],
         "return": legs[back],
-        "held_error_at_A": relative_error(A, A_true, f.fscale),
+        "held_error_at_A": relative_error(live_jacobian_at(held, x_a), A_true, f.fscale),
+        "replayed_error_at_A": relative_error(A, A_true, f.fscale),
         "replay_vs_live": res.live_match,
         "replay_compared": res.live_compared,
     }
@@ -235,7 +259,7 @@ def main(argv=None) -> int:
                 for k in range(runs_per):
                     progress(f"{protocol}: {method}, the tour over Zenoh, run {k + 1}/{runs_per}")
                     path = Path(tmp) / f"{protocol}-{method}{k}.mcap"
-                    r = analyse(path, method, run_tour(method, path, steps, scratch))
+                    r = analyse(path, method, *run_tour(method, path, steps, scratch))
                     these.append({**r, "protocol": protocol})
             text, held = summarise(these, protocol, runs_per)
             runs += these
