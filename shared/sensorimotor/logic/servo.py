@@ -895,12 +895,21 @@ class Servo:
 
     def _blocked(self) -> np.ndarray:
         """Per coordinate, the sign of the last law action's u where the interface moved
-        x by less than a tenth of it (x is the commanded pose: it moves by u exactly
-        unless the interface clipped), else 0."""
+        x by less than a tenth of what it did along u as a whole, else 0.  (x is the
+        commanded pose: it moves by u exactly, or by u scaled down to the interface's
+        step bound, direction kept, unless a bound clipped it; a coordinate cut out of
+        the step moves by much less than that scale, and one that x did not move at all
+        is cut wherever u moved it.)"""
         if self._law_from is None or self.x is None:
             return np.zeros(self.n, dtype=int)
         x0, u0 = self._law_from
-        cut = (np.abs(u0) > 0) & (np.abs(self.x - x0) < 0.1 * np.abs(u0))
+        asked = np.abs(u0) > 0
+        if not asked.any():
+            return np.zeros(self.n, dtype=int)
+        # how far along u each coordinate went (1: as asked); the step bound scales all
+        ratio = np.where(asked, (self.x - x0) * np.sign(u0) / np.where(asked, np.abs(u0), 1.0), 0.0)
+        scale = min(1.0, float(ratio[asked].max()))
+        cut = asked & (ratio < 0.1 * scale) if scale >= 0.1 else asked
         return np.where(cut, np.sign(u0), 0).astype(int)
 
     def _hold(self, u, status, reason):
