@@ -41,7 +41,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import progress, table, write
-from memory import PROBE_AMPLITUDE, PROTOCOLS, REGIONS, median, relative_error, steps_cell
+from memory import (
+    PROBE_AMPLITUDE,
+    PROTOCOLS,
+    REGIONS,
+    TOUR,
+    median,
+    relative_error,
+    steps_cell,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
@@ -80,7 +88,7 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tupl
         stack.start("controller", "--scene", "beam")
         stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=90)
         wait_for(lambda: controller(stack).get("features") is not None, 60, "the loop")
-        for k, region in enumerate(("A", "B", "C", "restart", "A")):
+        for k, region in enumerate(TOUR):
             if region == "restart":
                 stack.stop("sim")
                 time.sleep(0.5)  # (the estimator's last samples of the old sim)
@@ -105,7 +113,7 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tupl
                     break
                 time.sleep(0.2)
             time.sleep(steps * 0.01)  # a little more, for the window of the count
-            if scratch and k < 4:
+            if scratch and k < len(TOUR) - 1:  # (not after the return)
                 local_observations(stack, method)
         stack.query("recorder/control", json.dumps({"op": "stop"}))
     finally:
