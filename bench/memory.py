@@ -139,6 +139,22 @@ def steps_cell(runs: list[dict], key: str) -> str:
     return "never" if v is None else f"{v:.1f}" + (f" ({never} never)" if never else "")
 
 
+def memory_claims(runs: list[dict], held: dict, scratch: bool) -> dict[str, bool]:
+    """The issue's two claims of one protocol: ``held`` the median error of Â held for A
+    per method, ``runs`` every run (the units' first visits and returns in them)."""
+    units = [r for r in runs if r["method"] == "distributed"]
+    first, back = [r["first_visit"] for r in units], [r["return"] for r in units]
+    tag = " (from scratch, with local observations)" if scratch else ""
+    return {
+        "on the return the distributed units' Jacobian for A is nearer the truth than "
+        f"Broyden's and Kalman's{tag}": held["distributed"] < min(held["broyden"], held["kalman"]),
+        # (a visit that never converged counts against it)
+        f"the distributed units' return to A takes fewer steps than their first visit{tag}": (
+            bool(units) and None not in first + back and bool(np.median(back) < np.median(first))
+        ),
+    }
+
+
 def summarise(runs: list[dict], seeds: int, probe: bool) -> tuple[str, dict]:
     """The table of one protocol's runs (medians over seeds), and its claims."""
     rows = []
@@ -171,22 +187,8 @@ def summarise(runs: list[dict], seeds: int, probe: bool) -> tuple[str, dict]:
         ],
         rows,
     )
-    by = {r[0]: r for r in rows}
-    first, back = (
-        [r[k] for r in runs if r["method"] == "distributed" and r[k] is not None]
-        for k in ("first_visit", "return")
-    )
-    tag = " (from scratch, with local observations)" if probe else ""
-    claims = {
-        "on the return the distributed units' Jacobian for A is nearer the truth than "
-        f"Broyden's and Kalman's{tag}": by["distributed"][3]
-        < min(by["broyden"][3], by["kalman"][3]),
-        f"the distributed units' return to A takes fewer steps than their first visit{tag}": (
-            # (a return that never converged counts against it)
-            len(back) == len(first) > 0 and bool(np.median(back) < np.median(first))
-        ),
-    }
-    return text, claims
+    held = {r[0]: r[3] for r in rows}
+    return text, memory_claims(runs, held, probe)
 
 
 def main() -> int:

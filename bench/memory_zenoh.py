@@ -47,6 +47,7 @@ from memory import (
     REGIONS,
     TOUR,
     median,
+    memory_claims,
     relative_error,
     steps_cell,
 )
@@ -233,21 +234,8 @@ def summarise(runs: list[dict], protocol: str, runs_per: int) -> tuple[str, dict
         ],
         rows,
     )
-    by = {r[0]: r for r in rows}
-    units = [r for r in runs if r["method"] == "distributed"]
-    first = [r["first_visit"] for r in units]
-    back = [r["return"] for r in units]
-    tag = " (from scratch, with local observations)" if protocol == "scratch" else ""
-    claims = {
-        "on the return the distributed units' Jacobian for A is nearer the truth than "
-        f"Broyden's and Kalman's{tag}": by["distributed"][3]
-        < min(by["broyden"][3], by["kalman"][3]),
-        # (a visit that never converged counts against it)
-        f"the distributed units' return to A takes fewer steps than their first visit{tag}": (
-            None not in first + back and bool(np.median(back) < np.median(first))
-        ),
-    }
-    return text, claims
+    held = {r[0]: r[3] for r in rows}
+    return text, memory_claims(runs, held, protocol == "scratch")
 
 
 def main(argv=None) -> int:
