@@ -125,16 +125,22 @@ def test_ultrasound_starts_in_contact_with_the_inclusion_in_view(ultrasound):
 def test_position_interface_tracks_commanded_displacements(name):
     scene = make_scene(name)
     rng = np.random.default_rng(0)
+    exact = 0
     for _ in range(30):
         u = 0.3 * np.asarray(scene.max_step) * rng.uniform(-1, 1, scene.n)
         before = scene.x_target.copy()
         report = scene.command(u)
         scene.step()
+        # a step within max_step is never reported clipped by it (the beam's home lies
+        # on its reach sphere, which may clip it: then it moves less than u)
+        assert not report.clipped["step"], report.clipped
         if not any(report.clipped.values()):
             np.testing.assert_allclose(scene.x_target - before, u, atol=1e-12)
+            exact += 1
         err = scene.task() - scene.x_target
         assert np.abs(err[:3]).max() < TRACK_POS, err
         assert np.abs(err[3:]).max() < TRACK_ANG, err
+    assert exact >= 25  # (beam: 29 of the 30) most steps were checked as taken
 
 
 def test_a_large_step_is_scaled_as_a_whole_and_reported(beam):

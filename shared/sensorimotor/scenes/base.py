@@ -406,7 +406,9 @@ class Scene:
             )
         # Scale the whole step so that no coordinate exceeds its max_step.
         scaled = sat(u / self._max_step, 1.0) * self._max_step
-        step_clipped = bool(np.any(scaled != u))
+        # (not ``scaled != u``: (u / m) · m differs from u in the last bit, which said
+        # "clipped" of nearly every command, a converged robot's too)
+        step_clipped = bool(np.max(np.abs(u) / self._max_step, initial=0.0) > 1.0)
         x_new, ws_clipped = self._limit_workspace(self.x_target + scaled)
         x_new = self._within_step(x_new)
         q, residual, joints_clipped = self.inverse_kinematics(x_new, self.data.ctrl[self._act])
