@@ -14,6 +14,15 @@ from sensorimotor.transport.local import client_config, free_port
 __all__ = ["client_config", "free_port"]
 
 
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item, call):
+    """Keep each phase's report on the item (``item.rep_call``), for fixtures that add
+    what they know to a failure."""
+    rep = yield
+    setattr(item, f"rep_{rep.when}", rep)
+    return rep
+
+
 @pytest.fixture
 def port() -> int:
     return free_port()

@@ -19,6 +19,9 @@ def procs(request):
     p = Procs(robot)
     p.start("router")
     yield p
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed:  # what each service said, in the failure's report
+        rep.sections.append(("services' output (tails)", p.output(tail=3000)))
     p.close()
 
 

@@ -6,8 +6,9 @@ the server's info, its channels advertised, a subscription, the messages.
 
     with FoxgloveClient("127.0.0.1", 8765) as c:
         channels = c.channels_until(lambda chs: "/view/robot/state" in chs)
-        c.subscribe(channels["/view/robot/state"]["id"])
-        sub_id, log_time, payload = c.message()
+        (sub,) = c.subscribe(channels["/view/robot/state"]["id"])
+        c.messages_until(lambda c: c.counts.get(sub, 0) >= 3)
+        log_time, payload = c.last[sub]
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ class FoxgloveClient:
             if not chunk:
                 raise ConnectionError("the server closed during the handshake")
             head += chunk
-        head, self._buf = head.split(b"\r\n\r\n", 1)
+        head, rest = head.split(b"\r\n\r\n", 1)
+        self._buf = bytearray(rest)
         lines = head.decode().split("\r\n")
         if " 101 " not in lines[0] + " ":
             raise ConnectionError(f"no upgrade: {lines[0]}")
@@ -56,7 +58,11 @@ class FoxgloveClient:
         self.protocol = headers.get("sec-websocket-protocol")
         self.server_info: dict | None = None
         self.channels: dict[str, dict] = {}  # topic → the advertised channel
-        self.messages: list[tuple[int, int, bytes]] = []
+        # per subscription: how many messages came, and the last (log time, payload);
+        # not every message: a check of them all after each frame is quadratic, and a
+        # client that falls behind loses messages to the server's bounded queue
+        self.counts: dict[int, int] = {}
+        self.last: dict[int, tuple[int, bytes]] = {}
 
     # ------------------------------------------------------------------ frames
     def _read(self, n: int) -> bytes:
@@ -65,7 +71,8 @@ class FoxgloveClient:
             if not chunk:
                 raise ConnectionError("the server closed the connection")
             self._buf += chunk
-        out, self._buf = self._buf[:n], self._buf[n:]
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
         return out
 
     def _frame(self) -> tuple[int, bytes]:
@@ -116,7 +123,8 @@ class FoxgloveClient:
                     self.channels[ch["topic"]] = ch
         elif opcode == 0x2 and payload and payload[0] == 0x01:  # MESSAGE_DATA
             sub, log_time = struct.unpack("<IQ", payload[1:13])
-            self.messages.append((sub, log_time, payload[13:]))
+            self.counts[sub] = self.counts.get(sub, 0) + 1
+            self.last[sub] = (log_time, payload[13:])
         elif opcode == 0x8:
             raise ConnectionError("the server closed the connection")
 
@@ -138,13 +146,14 @@ class FoxgloveClient:
         self._send(0x1, json.dumps(body).encode())
         return subs
 
-    def messages_until(self, done, timeout: float = 30.0) -> list[tuple[int, int, bytes]]:
+    def messages_until(self, done, timeout: float = 30.0) -> None:
+        """Read frames until ``done(self)``; TimeoutError naming the count per
+        subscription after ``timeout`` s."""
         deadline = time.monotonic() + timeout
-        while not done(self.messages):
+        while not done(self):
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{len(self.messages)} messages")
+                raise TimeoutError(f"messages per subscription id: {self.counts}")
             self.poll()
-        return self.messages
 
     def close(self) -> None:
         try:

@@ -50,16 +50,23 @@ def test_a_foxglove_client_sees_the_channels_subscribes_and_receives(procs):
         assert state["encoding"] == "json" and state["schemaEncoding"] == "jsonschema"
         assert json.loads(state["schema"])["title"] == "robot state view"
         subs = c.subscribe(*(channels[t]["id"] for t in wanted))
-        by_topic = {t: s for s, cid in subs.items() for t in wanted if channels[t]["id"] == cid}
+        sub_of = {t: s for s, cid in subs.items() for t in wanted if channels[t]["id"] == cid}
 
-        def got(topic):
-            return [p for s, _, p in c.messages if s == by_topic[topic]]
+        def missing(c) -> list[str]:
+            return [t for t in wanted if not c.counts.get(sub_of[t])]
 
-        c.messages_until(lambda _: all(got(t) for t in wanted), timeout=60)
-    view = json.loads(got("/view/robot/state")[-1])
+        try:
+            c.messages_until(lambda c: not missing(c), timeout=60)
+        except TimeoutError as exc:
+            raise AssertionError(f"nothing on {missing(c)} in 60 s ({exc})") from exc
+
+        def last(topic) -> bytes:
+            return c.last[sub_of[topic]][1]
+
+    view = json.loads(last("/view/robot/state"))
     assert set(view["x"]) == {"px", "py", "pz", "pitch"} and view["t"] >= 0
-    jac = json.loads(got("/view/estimator/jacobian")[-1])
+    jac = json.loads(last("/view/estimator/jacobian"))
     assert jac["method"] == "kalman" and "kappa/px" in jac["A"]
     # a 160 × 120 depth image of 4-byte floats, in whatever encoding the SDK gives it
-    assert len(got("/camera/depth")[-1]) >= 160 * 120 * 4
+    assert len(last("/camera/depth")) >= 160 * 120 * 4
     wait_for(lambda: procs.procs["viz"].poll() is None, 1, "the viz still running")

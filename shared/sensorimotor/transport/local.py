@@ -23,8 +23,10 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -62,7 +64,10 @@ class LocalStack:
     ``client`` is a plain Zenoh client session (scouting off) once :meth:`connect`-ed.
 
     Each service runs as ``python -m services.<name>.main --robot <robot> --connect
-    <endpoint>`` (the router: ``--listen``), its output piped (or discarded, ``quiet``).
+    <endpoint>`` (the router: ``--listen``), its output written to a temporary file (or
+    discarded, ``quiet``).  A file, not a pipe: a pipe nobody reads until the stop fills
+    at 64 KiB and then blocks the service that logs into it.  :meth:`output` gives each
+    service's exit code and the tail of its output, for a failure's message.
     """
 
     def __init__(self, robot: str, quiet: bool = False, secure: str | os.PathLike | None = None):
@@ -74,6 +79,7 @@ class LocalStack:
         self.endpoint = f"{'tcp' if secure is None else 'tls'}/127.0.0.1:{self.port}"
         self.robot = robot
         self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: dict[str, Any] = {}  # name -> its output's open temporary file
         self.client = None
 
     def start(self, service: str, *args: str, name: str | None = None, env=None):
@@ -89,6 +95,11 @@ class LocalStack:
             PYTHONUNBUFFERED="1",
             **(env or {}),
         )
+        if not self.quiet:
+            old = self._logs.pop(name, None)
+            if old is not None:
+                old.close()
+            self._logs[name] = tempfile.TemporaryFile("w+", prefix=f"{name}-")
         self.procs[name] = subprocess.Popen(
             [
                 sys.executable,
@@ -101,7 +112,7 @@ class LocalStack:
             ],
             cwd=ROOT,
             env=e,
-            stdout=subprocess.DEVNULL if self.quiet else subprocess.PIPE,
+            stdout=subprocess.DEVNULL if self.quiet else self._logs[name],
             stderr=subprocess.STDOUT,
             text=True,
         )
@@ -195,19 +206,44 @@ class LocalStack:
                 body = {"error": raw.decode(errors="replace")}
         return r.ok is not None, body
 
-    def output(self) -> str:
-        return "; ".join(f"{n}: rc={p.poll()}" for n, p in self.procs.items())
+    def log_of(self, name: str, tail: int | None = None) -> str:
+        """What service ``name`` has written so far (its last ``tail`` characters);
+        "" when quiet or never started."""
+        f = self._logs.get(name)
+        if f is None:
+            return ""
+        f.flush()
+        with open(f.fileno(), closefd=False, errors="replace") as r:
+            r.seek(0)
+            text = r.read()
+        return text if tail is None else text[-tail:]
+
+    def output(self, tail: int = 600) -> str:
+        """Each service's exit code (None: running) and its output's last ``tail``
+        characters."""
+        parts = []
+        for n, p in self.procs.items():
+            text = self.log_of(n, tail).strip()
+            parts.append(f"{n}: rc={p.poll()}" + (f"\n{text}" if text else ""))
+        return "\n".join(parts)
 
     def stop(self, name: str, timeout: float = 10.0) -> str:
+        """SIGINT to ``name``; its whole output once it exited.  StopFailed (after a
+        SIGKILL) when it did not exit within ``timeout`` s."""
         p = self.procs.pop(name)
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
         try:
-            out, _ = p.communicate(timeout=timeout)
+            p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             p.kill()
-            out, _ = p.communicate()
-            raise StopFailed(f"{name} did not stop on SIGINT: {out}") from None
+            p.wait()
+            raise StopFailed(f"{name} did not stop on SIGINT: {self.log_of(name, 2000)}") from None
+        finally:
+            out = self.log_of(name)
+            f = self._logs.pop(name, None)
+            if f is not None:
+                f.close()
         return out
 
     def close(self) -> None:
