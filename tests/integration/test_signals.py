@@ -102,3 +102,38 @@ def test_the_sim_loop_still_sees_its_stop_under_a_storm_of_signals(procs, mode):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("stopped"), out.stderr
+
+
+def test_a_terminated_stack_process_stops_its_services_first():
+    """A benchmark or script holding a LocalStack, ended by SIGTERM: its services stop
+    with it (they ran on for 50 minutes once), and it still ends by SIGTERM."""
+    script = (
+        "import sys, time\n"
+        "from sensorimotor.transport.local import LocalStack\n"
+        "s = LocalStack('sigstack', quiet=True)\n"
+        "s.start('router'); s.start('sim', '--scene', 'planar', '--mode', 'lockstep')\n"
+        "s.connect(); s.wait_alive('sim', timeout=60)\n"
+        "print(*(p.pid for p in s.procs.values()), flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}")
+    p = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT
+    )
+    try:
+        pids = [int(x) for x in p.stdout.readline().split()]
+        assert len(pids) == 2 and all(_running(pid) for pid in pids)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == -signal.SIGTERM
+        assert not any(_running(pid) for pid in pids)  # reaped by the stack, not orphaned
+    finally:
+        p.kill()
+        p.wait()
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True

@@ -17,6 +17,7 @@ the client as the operator.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import signal
@@ -24,7 +25,9 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +62,36 @@ def client_config(endpoint: str, file: str | os.PathLike | None = None) -> zenoh
     return conf
 
 
+#: Stacks not yet closed: closed at exit, so that no service outlives its stack's
+#: process, however that process ends short of SIGKILL.
+_LIVE: weakref.WeakSet[LocalStack] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for stack in list(_LIVE):
+        stack.close()
+
+
+def _exit_on_sigterm() -> None:
+    """On SIGTERM, stop the live stacks' services, then end by SIGTERM as the default
+    would: a process left at the default ends with no ``finally`` and no atexit (a
+    killed benchmark's services ran on for 50 minutes).  Only from the main thread, and
+    never over a handler the program set itself."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _stop_then_terminate)
+
+
+def _stop_then_terminate(signum, frame) -> None:
+    # (the services only: the client session may be mid-call in the interrupted code)
+    for stack in list(_LIVE):
+        stack.stop_services()
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+
+
 class LocalStack:
     """Services started as local processes around one router, for tests and benchmarks;
     ``client`` is a plain Zenoh client session (scouting off) once :meth:`connect`-ed.
@@ -81,6 +114,8 @@ class LocalStack:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, Any] = {}  # name -> its output's open temporary file
         self.client = None
+        _LIVE.add(self)
+        _exit_on_sigterm()
 
     def start(self, service: str, *args: str, name: str | None = None, env=None):
         name = name or service
@@ -247,8 +282,15 @@ class LocalStack:
         return out
 
     def close(self) -> None:
+        """Close the client and stop every service, the router last (again: nothing)."""
+        _LIVE.discard(self)
         if self.client is not None:
             self.client.close()
+            self.client = None
+        self.stop_services()
+
+    def stop_services(self) -> None:
+        """Stop every service, the router last."""
         for name in [n for n in self.procs if n != "router"] + (
             ["router"] if "router" in self.procs else []
         ):
