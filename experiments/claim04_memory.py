@@ -72,7 +72,7 @@ def held_error(est, pm: PlanarMap, tests) -> float:
     """Mean error over ``tests`` of the Jacobian ``est`` holds there now."""
     errs = []
     for x in tests:
-        A = est.jacobian_at(x) if est.needs_x else est.jacobian
+        A = est.jacobian_at(x)
         errs.append(relative_error(np.asarray(A) * SCALE, pm.jacobian(x)))
     return float(np.mean(errs))
 
@@ -110,7 +110,7 @@ def tour(method: str, param, seed: int, schedule=("A", "B", "A"), roll_at=None) 
                 pm.rotate = np.radians(20.0)
             y = pm.features(x) + SIGMA * rng.standard_normal(2)
             est.observe(u, y / SCALE, x=x)
-            A = est.jacobian_at(x) if est.needs_x else est.jacobian
+            A = est.jacobian_at(x)
             errors.append(relative_error(np.asarray(A) * SCALE, pm.jacobian(x)))
             t += 1
     return {"method": method, "param": param, "seed": seed, "errors": errors, "held": held}

@@ -72,7 +72,7 @@ def one(method: str, seed: int, samples: int) -> dict:
         if k % EVERY == 0:
 
             def held(xt):
-                return np.asarray(est.jacobian_at(xt) if est.needs_x else est.jacobian)
+                return np.asarray(est.jacobian_at(xt))
 
             if visited:
                 glob.append(
