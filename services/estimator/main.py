@@ -7,7 +7,9 @@
   (``state_seq``) in :class:`sensorimotor.logic.fusion.Fusion`;
 - publishes ``estimator/jacobian`` on every update and every new robot state (and a
   heartbeat while idle);
-- answers ``estimator/state`` (msgpack, ``?format=json``) and ``estimator/control``:
+- answers ``estimator/state`` (msgpack, ``?format=json``; ``?x=0.5,0,0.2,0`` adds
+  ``"at"``, Â at that configuration: the distributed units' own there) and
+  ``estimator/control``:
   ``{"op": "reset"}``, ``{"op": "switch", "method": "broyden", "params": {...}}``,
   ``{"op": "save", "path": name}``, ``{"op": "load", "path": name}`` (a name in the
   snapshot folder, the configured snapshot's; none: that snapshot),
@@ -37,7 +39,9 @@ from sensorimotor.logic.ingest import Ingest
 from sensorimotor.messages import (
     INPUT_ERRORS,
     check_request,
+    configuration_parameter,
     encode,
+    query_parameter,
 )
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
@@ -280,10 +284,21 @@ class EstimatorService:
         self._last_pub = time.monotonic()
         self._new_state = False
 
-    def report(self) -> dict[str, Any]:
+    def report(self, at: str | None = None) -> dict[str, Any]:
+        """The ``estimator/state`` reply; with ``at`` (the query's ``x=`` selector
+        parameter, n comma-separated numbers in task units) also ``"at"``: Â there, in
+        feature units (the distributed units' own at x, a global method's one Â).
+        ValueError naming ``x`` for a bad one: nothing changes."""
         f, s = self.fusion, self.settings
+        x = configuration_parameter(at, f.n)
+        where = {}
+        if x is not None:
+            where["at"] = {"x": x.tolist(), "jacobian": f.jacobian(x).tolist()}
+            if hasattr(f.estimator, "winner"):  # the unit that holds it
+                where["at"]["unit"] = int(f.estimator.winner(x))
         return {
             **f.report(),
+            **where,
             # what a replay needs to run this estimator again (sensorimotor replay)
             "settings": {
                 "method": f.method,
@@ -370,7 +385,12 @@ class EstimatorService:
                 elif tag == "info":
                     self.on_info(item)
                 elif tag == "query":
-                    answer(item, self.keys.estimator_state, self.report, log)
+                    answer(
+                        item,
+                        self.keys.estimator_state,
+                        lambda q=item: self.report(at=query_parameter(q.parameters, "x")),
+                        log,
+                    )
                 elif tag == "control":
                     answer(
                         item,

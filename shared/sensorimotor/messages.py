@@ -653,11 +653,37 @@ def _jsonable(value):
     return value
 
 
-def query_format(parameters) -> str | None:
-    """The ``format`` selector parameter of a query (``key?format=json``)."""
+def query_parameter(parameters, name: str) -> str | None:
+    """The selector parameter ``name`` of a query (``key?format=json;x=0.1,0,0.3,0``:
+    ``;`` or ``&`` between them), stripped; None when absent or empty."""
     text = str(parameters or "")
     for part in text.replace(";", "&").split("&"):
         k, _, v = part.partition("=")
-        if k.strip() == "format":
-            return v.strip().lower() or None
+        if k.strip() == name:
+            return v.strip() or None
     return None
+
+
+def query_format(parameters) -> str | None:
+    """The ``format`` selector parameter of a query (``key?format=json``)."""
+    fmt = query_parameter(parameters, "format")
+    return None if fmt is None else fmt.lower()
+
+
+def configuration_parameter(text: str | None, n: int, name: str = "x") -> np.ndarray | None:
+    """A configuration given in a selector, ``x=0.1,0,0.3,0``: n finite numbers, comma
+    separated (None when absent).  ValueError naming ``name`` and what was expected."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    if len(text) > 64 * max(n, 1) or len(parts) != n:
+        raise ValueError(f"{name}: expected {n} comma-separated numbers, got {text[:80]!r}")
+    try:
+        x = np.array([float(v) for v in parts])
+    except ValueError:
+        raise ValueError(
+            f"{name}: expected {n} comma-separated numbers, got {text[:80]!r}"
+        ) from None
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name}: expected finite numbers, got {text[:80]!r}")
+    return x

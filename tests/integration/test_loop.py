@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import encode
+from sensorimotor.scenes.beam import BeamScene
 from tests.integration.conftest import ROOT, converged, wait_for
 
 pytestmark = pytest.mark.integration
@@ -291,3 +292,16 @@ def test_the_units_survive_relocation_swap_and_restore_over_zenoh(procs, tmp_pat
     assert procs.procs["estimator"].poll() is None  # alive throughout
     converged(procs)
     print(f"{method}: seconds to converge {times}")
+    # a unit's own Jacobian, asked for at its centre (in feature units: × the scale; the
+    # units in the same reply, as they learn between replies)
+    k = 7
+    at = ",".join(repr(v) for v in e["units"]["centres"][k])
+    ok, out = procs.query(f"estimator/state?format=json;x={at}")
+    assert ok and out["at"]["unit"] == k and out["at"]["x"] == e["units"]["centres"][k]
+    scale = np.asarray(BeamScene.feature_set().scale)[:, None]
+    unit = np.asarray(out["units"]["jacobians"][k]) * scale
+    np.testing.assert_allclose(out["at"]["jacobian"], unit, rtol=1e-12)
+    for bad in ("1,2,3", "1,2,3,nan", "a,b,c,d"):
+        ok, out = procs.query(f"estimator/state?format=json;x={bad}")
+        assert not ok and out["error"].startswith("x: expected"), out
+    assert procs.procs["estimator"].poll() is None

@@ -262,3 +262,22 @@ def test_the_schema_files_in_docs_are_what_messages_says():
 
     out = Path(__file__).resolve().parents[2] / "docs" / "schemas"
     assert cli.main(["schemas", "--check", "--out", str(out)]) == 0
+
+
+def test_selector_parameters_are_read_by_name_and_a_configuration_is_checked():
+    from sensorimotor.messages import configuration_parameter, query_format, query_parameter
+
+    params = "format=JSON;x=0.5, 0,-1e-3,2"
+    assert query_format(params) == "json" and query_parameter("a=1&x=2", "x") == "2"
+    assert query_parameter(params, "y") is None and query_parameter("x=", "x") is None
+    x = configuration_parameter(query_parameter(params, "x"), 4)
+    assert x.tolist() == [0.5, 0.0, -1e-3, 2.0]
+    assert configuration_parameter(None, 4) is None
+    for bad, why in (
+        ("1,2,3", "expected 4 comma-separated numbers"),
+        ("1,2,3,four", "expected 4 comma-separated numbers"),
+        ("1,2,inf,4", "expected finite numbers"),
+        (",".join(["1" * 100] * 4), "expected 4 comma-separated numbers"),
+    ):
+        with pytest.raises(ValueError, match=f"^x: {why}"):
+            configuration_parameter(bad, 4)
