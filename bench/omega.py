@@ -18,6 +18,13 @@ converged (``LocalStack.wait_converged``: 5% of e₀, or the controller's conver
   the image, and the phantom's rotation from the task frame (``body_rotation_*``; the
   truth is 0: the phantom sits square in the world, and the camera's calibration is
   exact).
+- the coordinates whose slopes are re-opened at that moment (``unknown_columns``): the
+  robot came to rest away from where they were probed (``Parametric._relocalise``), so
+  their variance is back at P0 until the controller probes them here, and the sds of
+  what they stand for are the prior's (7400 N/m for the stiffness, 3-6 rad for the body
+  rotation) while the values are the last pose's.  The stiffness's sd is the prior's
+  exactly when p_z is re-opened; the rotation's sds are of radians exactly when one of
+  r_x, r_y, r_z is (its column of ∂ω/∂r fixes the rotation about the other two axes).
 
 Writes bench/results/omega.json.
 """
@@ -61,6 +68,10 @@ def run(seed: int) -> dict:
         "commands": None if first is None else first.get("commands"),
         "explorations": None if first is None else first.get("explorations"),
         "inflations": est.get("inflations"),
+        # coordinates whose slopes re-opened where the robot came to rest (their P back
+        # to P0, to be probed there: the sds of what they stand for are the prior's)
+        "relocalised": (est.get("counters") or {}).get("relocalised"),
+        "unknown_columns": est.get("unknown_columns"),
         "stiffness": k,
         "stiffness_sd": sd.get("stiffness"),
         "stiffness_true": k_true,
@@ -103,6 +114,7 @@ def main(argv=None) -> int:
                 fmt(v, d, digits=2)
                 for v, d in zip(r["body_rotation"], r["body_rotation_sd"], strict=True)
             ),
+            ", ".join(r["unknown_columns"] or []) or "none",
         ]
         for r in runs
     ]
@@ -118,6 +130,7 @@ def main(argv=None) -> int:
             "stiffness ± sd, N/m (truth)",
             "inclusion offset ± sd, mm",
             "body rotation x, y, z ± sd, rad (truth 0)",
+            "re-opened, to probe",
         ],
         rows,
     )
