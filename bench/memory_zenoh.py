@@ -16,9 +16,9 @@ controller for its tour of the one pose it stands at (``controller/control {"op"
 - steps per leg: robot states from the put until the scaled error ‖(y − y*)/s‖ of the
   tracker's features is within 5% of the leg's first (median of 5), as in process;
 - the error of the Jacobian held for A when the return starts: from the live
-  ``estimator/state``, queried once the sim has stopped (the units' own at x_A, the
-  nearest centre as they choose it; the global methods' one Â), against the sim's
-  sampled truth at the end of the first visit;
+  ``estimator/state?x=<x_A>`` (x_A the estimator's own x when the first visit ended),
+  queried once the sim has stopped (its ``at``: the units' own at x_A, the global
+  methods' one Â), against the sim's sampled truth at the end of the first visit;
 - the same from the recording replayed through the live estimator's own code up to the
   return's put (``replayed_error_at_A`` in the JSON); "replay = live" counts the runs
   whose replay gave the live Jacobians exactly (around the sim's restart, the new sim's
@@ -57,7 +57,6 @@ sys.path.insert(0, str(ROOT / "shared"))
 from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, decode_any  # noqa: E402
 from sensorimotor.recording import mcapfile, replay  # noqa: E402
-from sensorimotor.scenes import BeamScene  # noqa: E402
 from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
 
 METHODS = ("distributed", "broyden", "kalman")
@@ -72,12 +71,13 @@ def controller(stack) -> dict:
 def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tuple[dict, dict]:
     """One method's tour (``scratch``: from A0 = 0, a one-pose tour after each leg but
     the last); returns the recorder's log times (s) of each put, and the live
-    ``estimator/state`` once the sim has stopped, before the return."""
+    ``estimator/state`` at x_A (the estimator's x when the first visit ended, its
+    ``at``) once the sim has stopped, before the return."""
     stack = LocalStack("mz" + method[:4], quiet=True)
     estimator_env = None
     if scratch:
         estimator_env = {"SENSORIMOTOR_A0": json.dumps([[0.0] * 4] * 2)}
-    puts = {}
+    puts, x_a = {}, None
     try:
         stack.start("router")
         stack.start("recorder", "--folder", str(path.parent), "--path", str(path))
@@ -93,7 +93,8 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tupl
             if region == "restart":
                 stack.stop("sim")
                 time.sleep(0.5)  # (the estimator's last samples of the old sim)
-                ok, held = stack.query("estimator/state?format=json")
+                at = ",".join(repr(float(v)) for v in x_a)
+                ok, held = stack.query(f"estimator/state?format=json;x={at}")
                 if not ok:
                     raise RuntimeError(f"{method}: no estimator state: {held}")
                 continue
@@ -116,6 +117,11 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tupl
             time.sleep(steps * 0.01)  # a little more, for the window of the count
             if scratch and k < len(TOUR) - 1:  # (not after the return)
                 local_observations(stack, method)
+            if k == 0:  # where the first visit ended: the pose the return is judged at
+                ok, st = stack.query("estimator/state?format=json")
+                if not ok or st.get("x") is None:
+                    raise RuntimeError(f"{method}: no estimator x after the first visit: {st}")
+                x_a = st["x"]
         stack.query("recorder/control", json.dumps({"op": "stop"}))
     finally:
         stack.close()
@@ -135,20 +141,6 @@ def local_observations(stack, method: str) -> None:
             progress(f"{method}: the tour did not end in {LEG_TIMEOUT:.0f} s (cancelled)")
             break
         time.sleep(0.2)
-
-
-def live_jacobian_at(state: dict, x) -> np.ndarray:
-    """What the live estimator held at configuration ``x``, from its ``estimator/state``:
-    the units' own there (the nearest in units of the beam's box, as they choose it, in
-    feature units), a global method's one Â."""
-    units = state.get("units")
-    if units is None:
-        return np.asarray(state["jacobian"], dtype=float)
-    lo, hi = (np.asarray(b, dtype=float) for b in BeamScene.priors.box)
-    C = np.asarray(units["centres"], dtype=float)
-    w = int(np.argmin((((C - np.asarray(x)) / (hi - lo)) ** 2).sum(1)))
-    scale = np.asarray(BeamScene.feature_set().scale, dtype=float)
-    return np.asarray(units["jacobians"][w], dtype=float) * scale[:, None]
 
 
 def analyse(path: Path, method: str, puts: dict[str, float], held: dict) -> dict:
@@ -195,7 +187,9 @@ def analyse(path: Path, method: str, puts: dict[str, float], held: dict) -> dict
         "steps": legs,
         "first_visit": legs[first],
         "return": legs[back],
-        "held_error_at_A": relative_error(live_jacobian_at(held, x_a), A_true, f.fscale),
+        "held_error_at_A": relative_error(np.asarray(held["at"]["jacobian"]), A_true, f.fscale),
+        # (the live x_A against the recording's last robot state before the next put)
+        "x_a_live_vs_recorded": float(np.max(np.abs(np.subtract(held["at"]["x"], x_a)))),
         "replayed_error_at_A": relative_error(A, A_true, f.fscale),
         "replay_vs_live": res.live_match,
         "replay_compared": res.live_compared,
