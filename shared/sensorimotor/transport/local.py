@@ -134,7 +134,7 @@ class LocalStack:
             old = self._logs.pop(name, None)
             if old is not None:
                 old.close()
-            self._logs[name] = tempfile.TemporaryFile("w+", prefix=f"{name}-")
+            self._logs[name] = tempfile.TemporaryFile(prefix=f"{name}-")  # (binary)
         self.procs[name] = subprocess.Popen(
             [
                 sys.executable,
@@ -247,10 +247,12 @@ class LocalStack:
         f = self._logs.get(name)
         if f is None:
             return ""
-        f.flush()
-        with open(f.fileno(), closefd=False, errors="replace") as r:
-            r.seek(0)
-            text = r.read()
+        # pread, not seek and read: the service writes through the same open file, at
+        # its offset, and a seek would move it back over what is there
+        fd = f.fileno()
+        size = os.fstat(fd).st_size
+        start = 0 if tail is None else max(0, size - 4 * tail)  # (UTF-8: ≤ 4 bytes a char)
+        text = os.pread(fd, size - start, start).decode(errors="replace")
         return text if tail is None else text[-tail:]
 
     def output(self, tail: int = 600) -> str:
