@@ -21,7 +21,7 @@ converged (``LocalStack.wait_converged``: 5% of e₀, or the controller's conver
 - the coordinates whose slopes are re-opened at that moment (``unknown_columns``): the
   robot came to rest away from where they were probed (``Parametric._relocalise``), so
   their variance is back at P0 until the controller probes them here, and the sds of
-  what they stand for are the prior's (7400 N/m for the stiffness, 3-6 rad for the body
+  what they stand for are the prior's (7400 N/m for the stiffness, 2.7-6 rad for the body
   rotation) while the values are the last pose's.  The stiffness's sd is the prior's
   exactly when p_z is re-opened; the rotation's sds are of radians exactly when one of
   r_x, r_y, r_z is (its column of ∂ω/∂r fixes the rotation about the other two axes).
