@@ -55,14 +55,17 @@ def progress(msg: str) -> None:
     print(f"  … {msg}", file=sys.stderr, flush=True)
 
 
-def quick_arguments(doc: str, seeds: int = 5, quick_seeds: int = 2):
-    """The ``--quick`` flag every benchmark takes: (quick, the seeds to run)."""
+def quick_arguments(doc: str, seeds: int = 5, quick_seeds: int = 2, runs: bool = False, argv=None):
+    """The ``--quick`` flag every benchmark takes: (quick, the seeds to run); ``runs``:
+    also ``--runs N``, the seeds when not quick (``seeds`` by default)."""
     import argparse
 
     ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer seeds and steps (a smoke run)")
-    a = ap.parse_args()
-    return a.quick, range(quick_seeds if a.quick else seeds)
+    if runs:
+        ap.add_argument("--runs", type=int, default=seeds, help=f"runs ({seeds})")
+    a = ap.parse_args(argv)
+    return a.quick, range(quick_seeds if a.quick else a.runs if runs else seeds)
 
 
 def lockstep_rate(stack, seconds: float, warmup: float = 3.0) -> float:

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import progress, table, write
+from _common import progress, quick_arguments, table, write
 from memory import (
     PROBE_AMPLITUDE,
     PROTOCOLS,
@@ -233,13 +233,8 @@ def summarise(runs: list[dict], protocol: str, runs_per: int) -> tuple[str, dict
 
 
 def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="one run of each method")
-    ap.add_argument("--runs", type=int, default=3, help="runs of each method (3)")
-    a = ap.parse_args(argv)
-    runs_per = 1 if a.quick else a.runs
+    _, seeds = quick_arguments(__doc__, seeds=3, quick_seeds=1, runs=True, argv=argv)
+    runs_per = len(seeds)
     steps = 40
     runs, tables, claims = [], [], {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -31,14 +31,13 @@ Writes bench/results/omega.json.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
-from _common import progress, table, write
+from _common import progress, quick_arguments, table, write
 from closed_loop import SENSORS, converged_then_read, stack_for
 
 TIMEOUT = 120.0  # wall seconds to converge
@@ -92,12 +91,9 @@ def fmt(v, sd=None, scale=1.0, digits=3) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="two runs")
-    ap.add_argument("--runs", type=int, default=8, help="runs (8)")
-    a = ap.parse_args(argv)
+    _, seeds = quick_arguments(__doc__, seeds=8, quick_seeds=2, runs=True, argv=argv)
     runs = []
-    for seed in range(2 if a.quick else a.runs):
+    for seed in seeds:
         progress(f"the ω loop over Zenoh, run {seed + 1}")
         runs.append(run(seed))
     rows = [
