@@ -22,7 +22,7 @@ one_core()
 import numpy as np  # noqa: E402
 
 from sensorimotor import defaults  # noqa: E402
-from sensorimotor.control import motor_action  # noqa: E402
+from sensorimotor.control import motor_action, pushed_beyond  # noqa: E402
 from sensorimotor.estimation import (  # noqa: E402
     Broyden,
     GradientDescent,
@@ -259,7 +259,7 @@ def closed_loop_steps(
             k += 1
             A = ARM.jacobian(x) if est is None else est.jacobian_at(x)
             u = motor_action(A, y, goal, gain=gain, limit=limit, damping=1.0)
-            sides = BoundProbe.pinned(x, u, ARM.lower, ARM.upper)
+            sides = pushed_beyond(x, u, ARM.lower, ARM.upper)
             probe = bound_probe.step(sides, ARM.lower, ARM.upper, np.linalg.norm(y - goal), False)
             u = u if probe is None else probe
             u = u / max(1.0, float(np.max(np.abs(u))) / MAX_STEP)

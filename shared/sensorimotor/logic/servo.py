@@ -1001,10 +1001,6 @@ class BoundProbe:
         self._count = _NoProgress(consecutive=False)
         self._turn = 0  # probes so far: which pinned coordinate is next
 
-    #: Per coordinate: +1 at its upper bound with u pushing beyond, −1 at its lower
-    #: with u pushing below, else 0 (:func:`~sensorimotor.control.pushed_beyond`).
-    pinned = staticmethod(pushed_beyond)
-
     def reset(self) -> None:
         self._count.reset()
 
