@@ -419,6 +419,7 @@ def parse(argv=None) -> ControllerSettings:
             "stale_after": a.stale_after,
             "state_file": a.state_file,
         },
+        service="controller",
     )
 
 

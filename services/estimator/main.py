@@ -65,8 +65,10 @@ class EstimatorSettings:
         Scene: its features, task coordinates and crude initial guess A0.
     method : str
         broyden, gradient, kalman, distributed, parametric or combined.
-    params : dict
-        The method's own parameters (e.g. ``{"gain": 0.5}`` for broyden).
+    method_params : dict
+        The method's own parameters (e.g. ``{"gain": 0.5}`` for broyden).  Not
+        ``params``: that is the sim's (the scene's parameters), and one variable,
+        ``SENSORIMOTOR_PARAMS``, meant both (``{"window": 1e8}`` stopped the sim).
     A0 : list of lists, optional
         Initial Jacobian (m × n); default the scene's crude guess.
     stale_after : float
@@ -95,7 +97,7 @@ class EstimatorSettings:
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
     scene: str = scenes.DEFAULT
     method: str = _D["method"]
-    params: dict[str, Any] = dataclasses.field(default_factory=dict)
+    method_params: dict[str, Any] = dataclasses.field(default_factory=dict)
     A0: list[list[float]] | None = None
     stale_after: float = _D["stale_after"]
     pair_timeout: float = _D["pair_timeout"]
@@ -125,7 +127,7 @@ class EstimatorService:
         self.fusion = Fusion(
             settings.scene,
             settings.method,
-            settings.params,
+            settings.method_params,
             settings.A0,
             stale_after=settings.stale_after,
             pair_timeout=settings.pair_timeout,
@@ -445,6 +447,7 @@ def parse(argv=None) -> EstimatorSettings:
             "snapshot_every": a.snapshot_every,
             "stale_after": a.stale_after,
         },
+        service="estimator",
     )
 
 

@@ -282,6 +282,7 @@ def parse(argv=None) -> RecorderSettings:
             "max_seconds": a.max_seconds,
             "control": False if a.no_control else None,
         },
+        service="recorder",
     )
 
 

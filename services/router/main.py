@@ -63,6 +63,7 @@ def parse(argv=None) -> RouterSettings:
             "bus.zenoh_config": a.zenoh_config,
             "bus.mode": "router",
         },
+        service="router",
     )
 
 

@@ -190,6 +190,7 @@ def parse(kind: str, argv=None):
             "sensor.seed": a.seed,
             "options": options or None,
         },
+        service=kind,
     )
 
 

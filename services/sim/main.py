@@ -399,6 +399,7 @@ def parse(argv=None) -> SimSettings:
             "speed": a.speed,
             "params": params or None,
         },
+        service="sim",
     )
     # The scene and its parameters, checked before the service touches the network.
     make_scene(settings.scene, settings.params, settings.control_period)

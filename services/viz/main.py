@@ -238,6 +238,7 @@ def parse(argv=None) -> VizSettings:
             "port": a.port,
             "image_every": a.image_every,
         },
+        service="viz",
     )
 
 

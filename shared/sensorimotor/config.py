@@ -175,15 +175,40 @@ def _merge(cls, base: dict, layer: dict, where: str, prefix: str = "") -> None:
             base[key] = _coerce(path, value, hint)
 
 
+def _section_defaults(cls, key: str) -> dict[str, Any]:
+    """The defaults of section ``key`` of ``cls`` as ``cls`` declares them: its field's
+    own default (the router's ``bus`` connects nowhere and listens on 7447), not the
+    section class's (a client's ``bus``, which dials 7447)."""
+    field = {f.name: f for f in dataclasses.fields(cls)}[key]
+    if field.default_factory is not dataclasses.MISSING:
+        default = field.default_factory()
+    elif field.default is not dataclasses.MISSING:
+        default = field.default
+    else:
+        return {}
+    return dataclasses.asdict(default)
+
+
+def _deep(base: dict, over: dict) -> dict:
+    """``over`` on ``base``, table by table."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def _build(cls: type[T], values: dict, prefix: str = "") -> T:
     kwargs = {}
     for key, hint in _hints(cls).items():
         if key in values:
-            kwargs[key] = (
-                _build(hint, values[key], f"{prefix}{key}.")
-                if dataclasses.is_dataclass(hint)
-                else values[key]
-            )
+            if dataclasses.is_dataclass(hint):
+                # what is set goes over the section's defaults *as this class declares
+                # them*: built from the section class's own, a router given --robot
+                # dialled tcp/127.0.0.1:7447 and joined whatever stack held that port
+                merged = _deep(_section_defaults(cls, key), values[key])
+                kwargs[key] = _build(hint, merged, f"{prefix}{key}.")
+            else:
+                kwargs[key] = values[key]
     return cls(**kwargs)
 
 
@@ -370,26 +395,80 @@ def bus_overrides(args) -> dict[str, Any]:
     return out
 
 
+#: The services whose names, as tables of a TOML file, make it a shared file (below).
+SERVICES = (
+    "router",
+    "sim",
+    "estimator",
+    "controller",
+    "camera",
+    "tracker",
+    "force",
+    "ultrasound",
+    "recorder",
+    "viz",
+)
+#: The one table of a shared file that every service reads.
+SHARED_TABLES = ("bus",)
+
+
+def file_layer(data: dict, service: str | None, where: str) -> dict:
+    """What a TOML file's tables say to ``service``.
+
+    A file with no table named after a service is one service's file: all of it is that
+    service's settings (an unknown key is an error, as everywhere).  A file with one is
+    *shared* (``SENSORIMOTOR_CONFIG`` for a whole stack): each service reads ``[bus]``
+    and its own table (``[controller]``, ``[sim]``...), and only those; anything else at
+    its top level is an error for every service, since no one service could tell a
+    typo from another's setting.  (A shared file with ``gain = 0.5`` at its top level
+    once stopped the router: "gain: unknown setting".)
+    """
+    shared = [k for k in data if k in SERVICES and isinstance(data[k], dict)]
+    if not shared:
+        return data
+    stray = sorted(k for k in data if k not in SERVICES and k not in SHARED_TABLES)
+    if stray:
+        raise ValueError(
+            f"{stray[0]}: in a shared file (it has [{shared[0]}]), every setting goes under "
+            f"[bus] or its service's table ({', '.join(SERVICES)}) (from {where})"
+        )
+    out = {k: data[k] for k in SHARED_TABLES if k in data}
+    own = data.get(service, {}) if service else {}
+    if not isinstance(own, dict):
+        raise ValueError(f"{service}: expected a table of settings (from {where})")
+    return _deep(out, own)
+
+
+def read_file(file: str | os.PathLike) -> dict:
+    """A TOML settings file; ValueError naming it when it is missing or not TOML."""
+    path = Path(file)
+    try:
+        text = path.read_text()
+    except FileNotFoundError as exc:
+        raise ValueError(f"config: no such file {path}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"config: cannot read {path}: {exc}") from exc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config: {path} is not valid TOML: {exc}") from exc
+
+
 def load(
     cls: type[T],
     file: str | os.PathLike | None = None,
     overrides: dict[str, Any] | None = None,
     environ=None,
+    service: str | None = None,
 ) -> T:
     """Build settings of type ``cls`` from defaults, a TOML file, the environment and
-    ``overrides`` (dotted keys; ``None`` values are ignored)."""
+    ``overrides`` (dotted keys; ``None`` values are ignored).  ``service``: the name
+    whose table of a shared file is read (:func:`file_layer`)."""
     environ = os.environ if environ is None else environ
     values: dict = {}
     file = file or environ.get(ENV_PREFIX + "CONFIG")
     if file:
-        path = Path(file)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError as exc:
-            raise ValueError(f"config: no such file {path}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"config: {path} is not valid TOML: {exc}") from exc
-        _merge(cls, values, data, str(path))
+        _merge(cls, values, file_layer(read_file(file), service, str(file)), str(file))
     _merge(cls, values, _env_layer(cls, environ), "the environment")
     if overrides:
         _merge(

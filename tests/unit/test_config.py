@@ -180,3 +180,118 @@ def test_the_log_level_comes_from_the_flag_else_the_environment_and_is_checked()
         assert root.level == logging.ERROR
     finally:
         root.setLevel(old)
+
+
+def _clean_environment(monkeypatch):
+    for var in [v for v in __import__("os").environ if v.startswith("SENSORIMOTOR_")]:
+        monkeypatch.delenv(var)
+
+
+def test_a_router_dials_only_what_it_is_given(monkeypatch):
+    """Its section's defaults are the router's own (connect nowhere), whatever else of
+    the section is set: built from BusSettings' defaults, every router given --listen
+    or --robot dialled tcp/127.0.0.1:7447 and bridged its stack to whatever held it."""
+    from services.router.main import parse
+
+    _clean_environment(monkeypatch)
+    assert parse([]).bus.connect == []
+    assert parse(["--listen", "tcp/127.0.0.1:7462"]).bus.connect == []
+    assert parse(["--listen", "tcp/127.0.0.1:7462", "--robot", "arm"]).bus.connect == []
+    monkeypatch.setenv("SENSORIMOTOR_BUS_ROBOT", "arm")
+    assert parse([]).bus.connect == [] and parse([]).bus.robot == "arm"
+    assert parse(["--connect", "tcp/127.0.0.1:7463"]).bus.connect == ["tcp/127.0.0.1:7463"]
+
+
+def test_a_section_keeps_the_defaults_its_class_declares():
+    @dataclasses.dataclass
+    class Own:
+        bus: BusSettings = dataclasses.field(
+            default_factory=lambda: BusSettings(connect=[], watchdog=5.0)
+        )
+
+    s = config.load(Own, None, {"bus.robot": "arm"}, environ={})
+    assert (s.bus.robot, s.bus.connect, s.bus.watchdog) == ("arm", [], 5.0)
+
+
+SHARED = """
+[bus]
+robot = "arm"
+[controller]
+gain = 0.5
+[sim]
+params = {stiffness = 2.0}
+[estimator]
+method = "broyden"
+method_params = {gain = 0.4}
+[camera.sensor]
+rate = 10.0
+"""
+
+
+def test_a_shared_file_serves_every_service(tmp_path, monkeypatch):
+    """One SENSORIMOTOR_CONFIG for a whole stack: [bus] for all, each its own table."""
+    import importlib
+
+    _clean_environment(monkeypatch)
+    f = tmp_path / "stack.toml"
+    f.write_text(SHARED)
+    monkeypatch.setenv("SENSORIMOTOR_CONFIG", str(f))
+    got = {}
+    for name in ("router", "sim", "estimator", "controller", "recorder", "viz"):
+        got[name] = importlib.import_module(f"services.{name}.main").parse([])
+    from services.sensor.main import parse as sensor
+
+    got["camera"] = sensor("camera", [])
+    assert {n: s.bus.robot for n, s in got.items()} == dict.fromkeys(got, "arm")
+    assert got["router"].bus.connect == []
+    assert got["controller"].gain == 0.5
+    assert got["sim"].params == {"stiffness": 2.0}
+    assert (got["estimator"].method, got["estimator"].method_params) == ("broyden", {"gain": 0.4})
+    assert got["camera"].sensor.rate == 10.0
+
+
+@pytest.mark.parametrize(
+    ("toml", "match"),
+    [
+        ("gain = 0.5\n[controller]\nlimit = 1.0\n", "gain: in a shared file .* under \\[bus\\]"),
+        ("[controller]\ngainn = 0.5\n", "gainn: unknown setting"),
+        ("[controller]\nbus = 3\n", "bus: expected a table"),
+    ],
+)
+def test_a_shared_file_refuses_what_no_one_service_could_place(tmp_path, monkeypatch, toml, match):
+    from services.controller.main import parse
+
+    _clean_environment(monkeypatch)
+    f = tmp_path / "stack.toml"
+    f.write_text(toml)
+    with pytest.raises(ValueError, match=match):
+        parse(["--config", str(f)])
+
+
+def test_a_setting_means_one_thing_in_every_service_that_reads_it():
+    """A setting of the same name in two services (one variable, SENSORIMOTOR_<KEY>,
+    sets both) has one type and one default: SENSORIMOTOR_PARAMS once meant the sim's
+    scene parameters and the estimator's method parameters, and {"window": 1e8} for the
+    one stopped the other."""
+    import importlib
+
+    seen: dict[str, tuple[str, object, object]] = {}
+    for name in ("router", "sim", "estimator", "controller", "recorder", "viz", "sensor"):
+        cls = importlib.import_module(f"services.{name}.main").Settings
+        hints = typing_hints(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[f.name]):
+                continue
+            default = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+            if f.name in seen:
+                other, hint, d = seen[f.name]
+                assert (hint, d) == (hints[f.name], default), (f.name, other, name)
+            else:
+                seen[f.name] = (name, hints[f.name], default)
+    assert "params" in seen and seen["params"][0] == "sim"
+
+
+def typing_hints(cls):
+    import typing
+
+    return typing.get_type_hints(cls)
