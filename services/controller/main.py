@@ -38,6 +38,7 @@ from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.servo import Servo
+from sensorimotor.logic.simlock import ForeignSim, SimLock
 from sensorimotor.messages import (
     INPUT_ERRORS,
     Features,
@@ -128,37 +129,43 @@ class ControllerSettings:
         scene_class(self.scene)  # a known scene, or a ValueError naming it
 
 
+def make_servo(s: ControllerSettings) -> Servo:
+    """The controller's logic from its settings (which it checks: ValueError naming the
+    first bad one, before anything starts)."""
+    return Servo(
+        s.scene,
+        s.target,
+        gain=s.gain,
+        limit=s.limit,
+        damping=s.damping,
+        stale_after=s.stale_after,
+        stale_periods=s.stale_periods,
+        announced_only=s.announced_only,
+        converged_fraction=s.converged_fraction,
+        tolerance=s.tolerance,
+        stall_after=s.stall_after,
+        recover_after=s.recover_after,
+        probe_after=s.probe_after,
+        probe_fraction=s.probe_fraction,
+        explore_fraction=s.explore_fraction,
+        explore_tries=s.explore_tries,
+        explore_wait=s.explore_wait,
+    )
+
+
 #: This service's settings (``sensorimotor up`` checks the environment against them).
 Settings = ControllerSettings
 
 
 class ControllerService:
     def __init__(self, settings: ControllerSettings, session):
-        s = settings
-        self.settings = s
-        self.keys = Keys(s.bus.robot)
-        self.servo = Servo(
-            s.scene,
-            s.target,
-            gain=s.gain,
-            limit=s.limit,
-            damping=s.damping,
-            stale_after=s.stale_after,
-            stale_periods=s.stale_periods,
-            announced_only=s.announced_only,
-            converged_fraction=s.converged_fraction,
-            tolerance=s.tolerance,
-            stall_after=s.stall_after,
-            recover_after=s.recover_after,
-            probe_after=s.probe_after,
-            probe_fraction=s.probe_fraction,
-            explore_fraction=s.explore_fraction,
-            explore_tries=s.explore_tries,
-            explore_wait=s.explore_wait,
-        )
+        self.settings = settings
+        self.keys = Keys(settings.bus.robot)
+        self.servo = make_servo(settings)
         self.ep = Endpoints(session)
         self.seq = 0
-        self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0}
+        self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0, "foreign": 0}
+        self.lock = SimLock()  # the one sim followed: its states, and what measured it
         self._unsaved, self._saved_at = False, float("-inf")
         self._load_targets()
         self._bad = RateLimitedLog(log)
@@ -186,6 +193,8 @@ class ControllerService:
         its loss loses them at once; the estimator's loss makes Â stale at once."""
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.DELETE:
+            if name == "sim":
+                self.lock.gone()  # a restarted sim (a new boot) is followed at once
             if name == "estimator":
                 self.servo.on_estimator_gone()
             self.servo.on_sensor_gone(name)
@@ -193,6 +202,11 @@ class ControllerService:
             self.servo.on_sensor_alive(name)
 
     def _reject(self, what: str, exc: Exception) -> None:
+        if isinstance(exc, ForeignSim):  # another sim's: counted, logged once per sim
+            self.rejected["foreign"] += 1
+            if exc.first:
+                log.warning("%s: refused, and counted in controller/state's 'sim'", exc)
+            return
         self.rejected[what] += 1
         self._bad.warning("rejected %s #%d: %.200s", what, self.rejected[what], exc)
 
@@ -203,6 +217,7 @@ class ControllerService:
             sensor = self.keys.sensor_of(sample.key_expr)
             if msg["sensor"] != sensor:
                 raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
+            self.lock.check("features", msg["boot"])
             self.servo.on_features(Features.of(msg))
         except INPUT_ERRORS as exc:
             return self._reject("features", exc)
@@ -210,6 +225,7 @@ class ControllerService:
     def on_jacobian(self, sample) -> None:
         try:
             msg = decode("jacobian", sample.payload.to_bytes())
+            self.lock.check("a Jacobian", msg["boot"])
             self.servo.on_jacobian(
                 msg["features"],
                 msg["names"],
@@ -224,8 +240,15 @@ class ControllerService:
     def on_state(self, sample) -> None:
         try:
             msg = decode("robot_state", sample.payload.to_bytes())
+            verdict = self.lock.state(msg["boot"])
+            if not verdict.use:
+                raise ForeignSim("a robot state", msg["boot"], self.lock.boot, verdict.first)
         except INPUT_ERRORS as exc:
             return self._reject("state", exc)
+        if verdict.new:  # another sim took over: nothing measured of the last one holds
+            self._acted_seq = -1
+            self.servo.sim_restarted()
+            log.info("following sim %s (the last went silent)", msg["boot"])
         if msg.seq < self._acted_seq:
             self._acted_seq = -1  # the sim restarted
         # A new state; or, in lockstep, the last one re-published after the sim rejected
@@ -331,6 +354,7 @@ class ControllerService:
         return {
             **self.servo.report(),
             "rejected_messages": dict(self.rejected),
+            "sim": self.lock.report(),
             "commands_sent": self.seq,
         }
 
@@ -347,9 +371,16 @@ class ControllerService:
                 return
         self._pending = None
         self._acted_seq, self._acted_rejected = seq, rejected
-        u, status = self.servo.action()
+        try:
+            u, status = self.servo.action()
+        except Exception as exc:  # a bug must hold the robot, not end the loop
+            self.servo.counts["errors"] += 1
+            self._bad.warning("the law failed (%s: %.200s): holding", type(exc).__name__, exc)
+            u, status = np.zeros(self.servo.n), "holding"
         self.seq += 1
-        self._pub.put(encode("command", t=t, seq=self.seq, source="controller", u=u))
+        self._pub.put(
+            encode("command", t=t, seq=self.seq, source="controller", u=u, boot=self.lock.boot)
+        )
         if status != self._last_status:
             log.info("status %s%s", status, f": {self.servo.reason}" if self.servo.reason else "")
             self._last_status = status
@@ -407,7 +438,7 @@ def parse(argv=None) -> ControllerSettings:
     ap.add_argument("--state-file", help="keep the targets there across restarts")
     a = ap.parse_args(argv)
     target = config.float_list("--target", a.target) if a.target else None
-    return config.load(
+    settings = config.load(
         ControllerSettings,
         a.config,
         {
@@ -421,6 +452,8 @@ def parse(argv=None) -> ControllerSettings:
         },
         service="controller",
     )
+    make_servo(settings)  # the target, gains and bounds, checked before the network
+    return settings
 
 
 def main(argv=None) -> int:

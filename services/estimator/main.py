@@ -36,6 +36,7 @@ from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.logic.ingest import Ingest
+from sensorimotor.logic.simlock import ForeignSim
 from sensorimotor.messages import (
     INPUT_ERRORS,
     check_request,
@@ -43,6 +44,7 @@ from sensorimotor.messages import (
     encode,
     query_parameter,
 )
+from sensorimotor.probation import Probation, move_aside
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -137,28 +139,45 @@ class EstimatorService:
         self.ingest = Ingest(self.fusion, self.keys, settings.motion)
         self.ep = Endpoints(session)
         self.seq = 0
-        self.rejected = {"features": 0, "state": 0}
+        self.rejected = {"features": 0, "state": 0, "foreign": 0}
         self._bad = RateLimitedLog(log)
         self._asked: dict[str, float] = {}  # sensor → when its info was last asked
         self._last_pub = 0.0
         self._new_state, self._state_seq = False, None  # a robot state since the last publish
         self._last_snap = time.monotonic()
         self.snapshots = {"saved": 0, "loaded": 0, "path": settings.snapshot or None}
-        if settings.snapshot and Path(settings.snapshot).exists():
+        self.errors = 0  # faults of the loop's own (each logged, rate-limited; it goes on)
+        self._faults = RateLimitedLog(log)
+        self._last_save = float("-inf")  # of a save op (a quota in time)
+        self.trial = Probation(settings.snapshot) if settings.snapshot else None
+        if self.trial is not None and self.trial.failed_before():
+            # the last start that restored it ended before trusting it: whatever the
+            # cause, not again (a crafted snapshot crash-looped the estimator 5 times)
+            aside = move_aside(settings.snapshot) if Path(settings.snapshot).exists() else None
+            self.trial.passed()
+            log.warning(
+                "snapshot %s: the last start that restored it did not survive; moved to "
+                "%s, starting fresh",
+                settings.snapshot,
+                aside,
+            )
+        elif settings.snapshot and Path(settings.snapshot).exists():
             try:
+                self.trial.begin()
                 self.fusion.restore(load_state(settings.snapshot))
                 self.snapshots["loaded"] += 1
                 log.info(
-                    "reloaded %s: %s, %d updates",
+                    "restored %s: %s, %d updates",
                     settings.snapshot,
                     self.fusion.method,
                     self.fusion.updates,
                 )
             except (OSError, *INPUT_ERRORS) as exc:
                 # a bad snapshot is moved aside, and the estimator starts fresh
-                aside = self._move_aside(settings.snapshot)
+                self.trial.passed()
+                aside = move_aside(settings.snapshot)
                 log.warning(
-                    "snapshot %s not reloaded (%s: %.200s); moved to %s, starting fresh",
+                    "snapshot %s not restored (%s: %.200s); moved to %s, starting fresh",
                     settings.snapshot,
                     type(exc).__name__,
                     exc,
@@ -182,17 +201,6 @@ class EstimatorService:
             )
         return Path(self.settings.snapshot).parent / name
 
-    @staticmethod
-    def _move_aside(path: str) -> str | None:
-        """Rename a snapshot that cannot be restored to ``<path>.bad-<time>``, so that it
-        is neither lost nor read again; the new name, or None if it cannot be moved."""
-        aside = f"{path}.bad-{time.strftime('%Y%m%dT%H%M%S')}"
-        try:
-            Path(path).rename(aside)
-        except OSError:
-            return None
-        return aside
-
     def declare(self) -> None:
         k, ep = self.keys, self.ep
         ep.subscribe(k.robot_state, "state")
@@ -204,9 +212,18 @@ class EstimatorService:
         ep.token(k.alive("estimator"))
 
     # ---------------------------------------------------------------- inputs
+    def _foreign(self, exc: ForeignSim) -> bool:
+        """Another sim's message: counted, and logged once for each such sim."""
+        self.rejected["foreign"] += 1
+        if exc.first:
+            log.warning("%s: refused, and counted in estimator/state's 'sim'", exc)
+        return False
+
     def on_state(self, sample) -> bool:
         try:
             out, seq = self.ingest.state(sample.payload.to_bytes())
+        except ForeignSim as exc:
+            return self._foreign(exc)
         except INPUT_ERRORS as exc:
             self.rejected["state"] += 1
             self._bad.warning("rejected robot state #%d: %.200s", self.rejected["state"], exc)
@@ -222,6 +239,8 @@ class EstimatorService:
             tr = self.fusion.sensors.get(sensor)
             if tr is not None and tr.alive:  # (not every id that publishes: a flood of them)
                 self._ask_info(sensor)
+        except ForeignSim as exc:
+            return self._foreign(exc)
         except INPUT_ERRORS as exc:
             self.rejected["features"] += 1
             self._bad.warning("rejected features #%d: %.200s", self.rejected["features"], exc)
@@ -242,6 +261,8 @@ class EstimatorService:
     def on_alive(self, sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         alive = sample.kind == zenoh.SampleKind.PUT
+        if name == "sim" and not alive:
+            self.ingest.lock.gone()  # a restarted sim (a new boot) is followed at once
         if not self.ingest.alive(name, alive):
             return
         log.info("sensor %s %s", name, "appeared" if alive else "went away")
@@ -281,6 +302,7 @@ class EstimatorService:
                 updates=f.updates,
                 unknown=f.unknown_columns(),
                 state_seq=next(reversed(f.states)) if f.states else None,
+                boot=self.ingest.lock.boot,
             )
         )
         self._last_pub = time.monotonic()
@@ -314,6 +336,8 @@ class EstimatorService:
                 "announced_only": f.announced_only,
             },
             "rejected_messages": dict(self.rejected),
+            "errors": self.errors,
+            "sim": self.ingest.lock.report(),
             "snapshots": dict(self.snapshots),
             "overruns": self.ep.overruns,
         }
@@ -344,7 +368,7 @@ class EstimatorService:
         elif op in ("save", "load"):
             path = str(self._snapshot_file(request.get("path")))
             if op == "save":
-                self.save(path)
+                self.save_named(Path(path))
             else:
                 try:
                     self.fusion.restore(load_state(path))
@@ -363,6 +387,27 @@ class EstimatorService:
         self.publish()
         return out
 
+    #: A save op's quota: at most one a second, and at most this many snapshots in the
+    #: folder (40 saves once wrote 211 MB in 12 s).
+    MAX_SAVED, SAVE_INTERVAL = 32, 1.0
+
+    def save_named(self, path: Path) -> None:
+        """A save op's snapshot, within the quota; ValueError saying which limit."""
+        now = time.monotonic()
+        if now - self._last_save < self.SAVE_INTERVAL:
+            raise ValueError(f"path: at most one save a {self.SAVE_INTERVAL:g} s; ask again later")
+        folder = path.parent
+        kept = [p for p in folder.glob("*") if p.is_file() and not p.name.startswith(".")]
+        if not path.exists() and len(kept) >= self.MAX_SAVED:
+            raise ValueError(
+                f"path: the snapshot folder holds {len(kept)} files, the most it may; "
+                "remove some, or save over one"
+            )
+        if path.is_symlink():
+            raise ValueError(f"path: {path.name!r} is a symbolic link; not written through")
+        self._last_save = now
+        self.save(str(path))
+
     def save(self, path: str) -> None:
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -373,43 +418,62 @@ class EstimatorService:
         self._last_snap = time.monotonic()
 
     # ------------------------------------------------------------------ loop
+    def handle(self, tag: str, item) -> bool:
+        """One queued input; whether it updated the estimate."""
+        if tag == "features":
+            return self.on_features(item)
+        if tag == "state":
+            return self.on_state(item)
+        if tag == "alive":
+            self.on_alive(item)
+        elif tag == "info":
+            self.on_info(item)
+        elif tag == "query":
+            answer(
+                item,
+                self.keys.estimator_state,
+                lambda q=item: self.report(at=query_parameter(q.parameters, "x")),
+                log,
+            )
+        elif tag == "control":
+            answer(
+                item,
+                self.keys.estimator_control,
+                lambda q=item: self.control(request_of(q)),
+                log,
+            )
+        return False
+
     def run(self, stop) -> None:
         s = self.settings
         while not stop.is_set():
             updated = False
             for tag, item in self.ep.drain(timeout=0.05):
-                if tag == "features":
-                    updated |= self.on_features(item)
-                elif tag == "state":
-                    updated |= self.on_state(item)
-                elif tag == "alive":
-                    self.on_alive(item)
-                elif tag == "info":
-                    self.on_info(item)
-                elif tag == "query":
-                    answer(
-                        item,
-                        self.keys.estimator_state,
-                        lambda q=item: self.report(at=query_parameter(q.parameters, "x")),
-                        log,
-                    )
-                elif tag == "control":
-                    answer(
-                        item,
-                        self.keys.estimator_control,
-                        lambda q=item: self.control(request_of(q)),
-                        log,
-                    )
+                try:
+                    updated |= self.handle(tag, item)
+                except Exception as exc:  # every input inside the error boundary
+                    self._fault(tag, exc)
             now = time.monotonic()
-            if updated or self._new_state or now - self._last_pub > s.heartbeat:
-                self.publish()
-            self.fusion.retry()
+            try:
+                if updated or self._new_state or now - self._last_pub > s.heartbeat:
+                    self.publish()
+                self.fusion.retry()
+            except Exception as exc:  # a fault of ours must not end the loop
+                self._fault("publish", exc)
             if s.snapshot and now - self._last_snap > s.snapshot_every:
                 try:
                     self.save(s.snapshot)
                 except ValueError as exc:
                     log.warning("snapshot: %s", exc)
                     self._last_snap = now
+            if self.trial is not None:
+                self.trial.tick()
+
+    def _fault(self, where: str, exc: Exception) -> None:
+        """A fault in the loop's own work (not a bad input's, which is refused where it
+        comes in): counted, logged (rate-limited), and the loop goes on."""
+        self.errors += 1
+        self._faults.warning("%s: %s: %.200s", where, type(exc).__name__, exc)
 
     def describe(self) -> str:
         f = self.fusion
@@ -422,6 +486,8 @@ class EstimatorService:
         return f"{self.fusion.updates} updates, {self.fusion.inflations} inflations"
 
     def close(self) -> None:
+        if self.trial is not None:
+            self.trial.passed()  # it ran, and stops in order: trusted
         if self.settings.snapshot:
             try:
                 self.save(self.settings.snapshot)

@@ -98,6 +98,7 @@ class SensorService:
                 seq=self.seq + 1,
                 source=self.id,
                 **s.features(reading).fields(),
+                boot=world["boot"],  # the sim measured: consumers follow one
             )
         except INPUT_ERRORS as exc:  # a measurement the schema refuses: never published
             self.rejected += 1

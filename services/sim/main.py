@@ -23,6 +23,7 @@ import dataclasses
 import logging
 import math
 import queue
+import secrets
 import time
 from typing import ClassVar
 
@@ -84,6 +85,9 @@ class Sim:
         self.keys = Keys(settings.bus.robot)
         self.ep = Endpoints(session)
         self.source = "sim"
+        #: this run's identity: consumers follow one sim (sensorimotor.logic.simlock)
+        self.boot = secrets.token_hex(8)
+        self.foreign = 0  # commands of another sim's controller, refused
         self.seq = 0
         self.commands = 0
         self.superseded = 0  # realtime: commands dropped for a later one in the same period
@@ -116,8 +120,11 @@ class Sim:
             names=list(sc.task_names),
             x_min=x_min,
             x_max=x_max,
+            boot=self.boot,
         )
-        self._encode_world = Encoder("world_state", self.source, scene=sc.name, model=sc.model_hash)
+        self._encode_world = Encoder(
+            "world_state", self.source, scene=sc.name, model=sc.model_hash, boot=self.boot
+        )
 
     # ----------------------------------------------------------- wiring
     def declare(self):
@@ -142,7 +149,7 @@ class Sim:
         return (
             f"scene {sc.name} ({self.settings.mode}), n={sc.n}, features "
             f"{list(sc.feature_names)}, control period {sc.control_period:.3f} s, on "
-            f"{self.settings.bus.connect}"
+            f"{self.settings.bus.connect}, boot {self.boot}"
         )
 
     def summary(self) -> str:
@@ -184,6 +191,9 @@ class Sim:
         try:
             msg = decode("command", sample.payload.to_bytes())
             u = msg["u"]
+            if msg["boot"] is not None and msg["boot"] != self.boot:
+                self.foreign += 1
+                raise MessageError(f"boot: a command for sim {msg['boot']!r}, not this one")
             if u.shape != (self.scene.n,):
                 raise MessageError(f"u: expected shape ({self.scene.n},), got {u.shape}")
             report = self.scene.command(u)
@@ -293,6 +303,8 @@ class Sim:
                 "op": "status",
                 "scene": self.scene.name,
                 "mode": self.settings.mode,
+                "boot": self.boot,
+                "foreign_commands": self.foreign,
                 "t": self.scene.time,
                 "seq": self.seq,
                 "commands": self.commands,

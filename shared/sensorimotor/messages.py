@@ -87,11 +87,47 @@ def _int(name, value):
     return value
 
 
-@_described({"type": "array", "items": {"type": "string"}})
+#: The most names one message may carry (features, task coordinates), and the longest
+#: name or id: features with 200 000 new names each once took the controller from 80 to
+#: 538 MB in 8 messages, and a 1 MB calibration id on each grew the estimator's events.
+MAX_NAMES = 64
+MAX_NAME = 64
+MAX_TEXT = 256
+
+
+@_described(
+    {
+        "type": "array",
+        "maxItems": MAX_NAMES,
+        "items": {"type": "string", "minLength": 1, "maxLength": MAX_NAME},
+    }
+)
 def _names(name, value):
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
         raise MessageError(f"{name}: expected a list of strings")
+    if len(value) > MAX_NAMES:
+        raise MessageError(f"{name}: {len(value)} names, more than the {MAX_NAMES} allowed")
+    if not all(0 < len(v) <= MAX_NAME for v in value):
+        raise MessageError(f"{name}: expected names of 1 to {MAX_NAME} characters")
     return list(value)
+
+
+def _text(limit: int) -> Callable[[str, Any], str]:
+    """A string of at most ``limit`` characters (an id, a calibration, a reason)."""
+
+    def check(name, value):
+        if not isinstance(value, str):
+            raise MessageError(f"{name}: expected a string, got {type(value).__name__}")
+        if len(value) > limit:
+            raise MessageError(f"{name}: {len(value)} characters, more than the {limit} allowed")
+        return value
+
+    check.schema = {"type": "string", "maxLength": limit}
+    return check
+
+
+#: A sim's boot id (``boot``): which sim, of any on the bus, a message belongs to.
+_boot = _text(MAX_NAME)
 
 
 def _map(of: Callable) -> Callable:
@@ -136,6 +172,9 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "tracking_error": _float,  # ‖x − x_target‖
         "commands": _int,  # commands applied so far
         "rejected": _int,  # commands rejected so far
+        # the sim's boot id, new at each start: consumers follow one sim (absent: an
+        # older sim that did not say)
+        "boot": _optional(_boot),
     },
     # sim → sensors: what a sensor needs to simulate its measurement
     "world_state": {
@@ -145,20 +184,25 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "qpos": _array(None),
         "qvel": _array(None),
         "sensordata": _map(_array(None)),  # MuJoCo sensors by name (wrist force, torque)
+        "boot": _optional(_boot),  # as robot_state's
     },
     # controller → sim
-    "command": {"u": _array(None)},
+    "command": {
+        "u": _array(None),
+        "boot": _optional(_boot),  # the sim it answers (absent: any; a sim refuses another's)
+    },
     # sensor → estimator, controller.  t and state_seq are those of the world state
     # measured; y is absent when there is no measurement, and reason says why.
     "features": {
-        "sensor": _str,  # the sensor's id
-        "modality": _str,  # what it measures: shape, orientation, force, ultrasound
+        "sensor": _text(MAX_NAME),  # the sensor's id
+        "modality": _text(MAX_NAME),  # what it measures: shape, orientation, force, ultrasound
         "names": _names,  # feature names, e.g. ["kappa", "theta"]
         "y": _optional(_array(None)),
-        "reason": _optional(_str),  # "dropout", or why the pipeline could not measure
+        "reason": _optional(_text(MAX_TEXT)),  # "dropout", or why it could not measure
         "sigma": _array(None),  # declared noise σ per feature
-        "calibration": _str,  # changes when the sensor's calibration is announced changed
+        "calibration": _text(MAX_TEXT),  # changes when its calibration is announced changed
         "state_seq": _int,
+        "boot": _optional(_boot),  # the sim whose world state it measured
     },
     # estimator → controller
     "jacobian": {
@@ -173,6 +217,7 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         # seq of the newest robot state the estimator had (absent: none yet); a replay
         # starts where the live estimator did
         "state_seq": _optional(_int),
+        "boot": _optional(_boot),  # the sim the estimator follows
     },
 }
 
@@ -298,6 +343,8 @@ class Features:
     calibration : str
     reason : str or None
     modality : str or None
+    boot : str or None
+        The boot id of the sim whose world state was measured (None: not said).
     """
 
     sensor: str
@@ -309,6 +356,7 @@ class Features:
     calibration: str
     reason: str | None = None
     modality: str | None = None
+    boot: str | None = None
 
     @classmethod
     def of(cls, msg: Message) -> Features:
@@ -326,6 +374,7 @@ class Features:
             calibration=f["calibration"],
             reason=f["reason"],
             modality=f["modality"],
+            boot=f["boot"],
         )
 
     def fields(self) -> dict[str, Any]:
@@ -339,6 +388,7 @@ class Features:
             "sigma": self.sigma,
             "calibration": self.calibration,
             "state_seq": self.state_seq,
+            **({} if self.boot is None else {"boot": self.boot}),
         }
 
 

@@ -96,12 +96,15 @@ def test_decode_names_the_bad_field():
 
 @pytest.mark.parametrize("size", [0, 1, 4, 31, 32, 5000, 9000])  # bin8, bin16, bin32 data
 def test_encoder_gives_what_encode_gives(size):
-    """Same decoded message, and byte for byte the same map once keys are sorted."""
-    names = [f"x{i}" for i in range(size)]
+    """Same decoded message, and byte for byte the same map once keys are sorted.  (The
+    joint positions q carry the long arrays: a message names at most MAX_NAMES task
+    coordinates.)"""
+    names = [f"x{i}" for i in range(min(size, 4))]
     enc = Encoder("robot_state", "sim", scene="beam", mode="lockstep", names=names)
-    x = np.linspace(-1.0, 1.0, size)
+    x = np.linspace(-1.0, 1.0, len(names))
+    q = np.linspace(-1.0, 1.0, size)
     fields = {k: v for k, v in STATE.items() if k not in ("scene", "mode", "names")}
-    fast = enc(t=2.0, seq=9, x=x, x_target=x[::-1], q=x[::2], **fields)
+    fast = enc(t=2.0, seq=9, x=x, x_target=x[::-1], q=q, **fields)
     slow = encode(
         "robot_state",
         t=2.0,
@@ -109,7 +112,7 @@ def test_encoder_gives_what_encode_gives(size):
         source="sim",
         x=x,
         x_target=x[::-1],
-        q=x[::2],
+        q=q,
         **{**STATE, "names": names},
     )
     a, b = decode("robot_state", fast), decode("robot_state", slow)

@@ -12,6 +12,7 @@ estimator: each row keeps its own last y and the motion accumulated since then.
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -248,7 +249,10 @@ class Estimator:
                 raise ValueError(f"state.arrays.{key}: missing")
             current = getattr(est, name)
             value = arrays.decode(f"state.arrays.{key}", state["arrays"][key], current.shape)
-            setattr(est, name, value.astype(current.dtype))
+            value = value.astype(current.dtype)
+            if value.dtype.kind == "f" and not np.isfinite(value).all():
+                raise ValueError(f"state.arrays.{key}: not finite")
+            setattr(est, name, value)
         est._restored()
         for name in COUNTERS:
             est._counters.values[name] = int(state["counters"].get(name, 0))
@@ -319,7 +323,16 @@ def load_state(path, max_bytes: int = MAX_SNAPSHOT) -> dict[str, Any]:
 
     Only a regular file is read (opened non-blocking, so a FIFO or a device can neither
     block nor feed it), at most ``max_bytes`` of it; OSError when there is none."""
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    # not through a link (O_NOFOLLOW): a name in the snapshot folder is a file there,
+    # never one a link points to elsewhere
+    try:
+        fd = os.open(
+            path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0)
+        )
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ValueError(f"{path}: a symbolic link, not read") from None
+        raise
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):

@@ -108,10 +108,19 @@ def kohonen_centres(
 
 
 def _spacing(C: np.ndarray, scale: np.ndarray) -> float:
-    """The median distance from each centre to its nearest, in units of ``scale``."""
-    d2 = (((C[:, None] - C[None]) / scale) ** 2).sum(-1)
-    np.fill_diagonal(d2, np.inf)
-    return float(np.median(np.sqrt(d2.min(1))))
+    """The median distance from each centre to its nearest, in units of ``scale``.
+
+    By blocks of rows, so that it holds about 2²² numbers at once whatever N is: the
+    whole N × N × n difference at once asked 107 GiB for a snapshot of 60 000 units."""
+    N = C.shape[0]
+    Cs = C / scale
+    block = max(1, (1 << 22) // max(1, N * C.shape[1]))
+    nearest = np.empty(N)
+    for i in range(0, N, block):
+        d2 = ((Cs[i : i + block, None] - Cs[None]) ** 2).sum(-1)
+        d2[np.arange(d2.shape[0]), np.arange(i, i + d2.shape[0])] = np.inf  # not itself
+        nearest[i : i + block] = d2.min(1)
+    return float(np.median(np.sqrt(nearest)))
 
 
 class Distributed(Estimator):
@@ -184,6 +193,8 @@ class Distributed(Estimator):
         scale=None,
     ):
         C = check.matrix("centres", centres, (None, None))
+        if not 1 <= C.shape[0] <= self.MAX_UNITS:
+            raise ValueError(f"centres: {C.shape[0]} units, expected 1 to {self.MAX_UNITS}")
         super().__init__(m, C.shape[1])
         w = np.ones(self.n) if scale is None else check.vector("scale", scale, self.n)
         if not (w > 0).all():

@@ -161,9 +161,32 @@ def method(name: str) -> Method:
     return METHODS[name]
 
 
+#: Bounds of the parameters that set how much work one update does, or how much an
+#: estimator holds: ``iterations`` of 1e9 once held the robot for 31 s, until the
+#: watchdog ended the estimator.  Integers, inclusive.
+WORK_LIMITS = {
+    "iterations": (1, 1000),
+    "window": (1, 10_000),
+    "inflate_after": (1, 10_000),
+    "order": (1, 2),
+}
+
+
+def _check_work(given: dict[str, Any]) -> None:
+    for key, (lo, hi) in WORK_LIMITS.items():
+        if key in given:
+            v = given[key]
+            if isinstance(v, bool) or not isinstance(v, int | float) or v != int(v):
+                raise ValueError(f"params.{key}: expected an integer {lo} to {hi}, got {v!r}")
+            if not lo <= v <= hi:
+                raise ValueError(f"params.{key}: expected {lo} to {hi}, got {v:g}")
+            given[key] = int(v)
+
+
 def parameters(name: str, given: dict[str, Any], priors) -> dict[str, Any]:
     """The method's defaults overridden by ``given``; ValueError naming any parameter the
-    method does not take."""
+    method does not take, or one beyond its bounds (:data:`WORK_LIMITS`,
+    :data:`MAX_UNITS`)."""
     spec = method(name)
     base = spec.defaults(priors)
     allowed = (set(inspect.signature(spec.cls).parameters) - _OWN) | set(base) | set(spec.extras)
@@ -173,6 +196,8 @@ def parameters(name: str, given: dict[str, Any], priors) -> dict[str, Any]:
             f"params: {', '.join(unknown)} not parameters of {name} "
             f"(expected some of {', '.join(sorted(allowed))})"
         )
+    given = dict(given)
+    _check_work(given)
     return {**base, **given}
 
 

@@ -239,20 +239,24 @@ class Fusion:
         if last is not None and seq == last:
             return self.retry()  # the sim re-publishing its last state while idle
         if last is not None and seq < last:
-            # The sim restarted (seq went back): the old history no longer applies.
-            self.states.clear()
-            for s in self.sensors.values():
-                s.x_last, s.last_seq = None, -1
-            self.estimator.forget()
-            self._x_whole = None
-            self._y_state[:], self._whole_state = -1, -1
-            self._pending.clear()
-            self._event("sim-restart", None, f"robot state seq went back to {seq}")
+            self.sim_restarted(f"robot state seq went back to {seq}")
         self.states[seq] = (float(t), x)
         while len(self.states) > self.history:
             self.states.popitem(last=False)
         self.x, self.t = x, float(t)
         return self.retry()
+
+    def sim_restarted(self, why: str) -> None:
+        """The sim restarted (its seq went back, or another sim took over): the old
+        history of states no longer pairs with what comes; what was learnt stays."""
+        self.states.clear()
+        for s in self.sensors.values():
+            s.x_last, s.last_seq = None, -1
+        self.estimator.forget()
+        self._x_whole = None
+        self._y_state[:], self._whole_state = -1, -1
+        self._pending.clear()
+        self._event("sim-restart", None, why)
 
     def retry(self) -> list[dict[str, Any]]:
         """Process waiting messages whose state has arrived; drop those too old."""
@@ -675,14 +679,36 @@ class Fusion:
                 f"snapshot: for scene {snap.get('scene')!r} features {snap.get('features')}, "
                 f"not {self.scene_name!r} {self.features}"
             )
+        method = snap.get("method")
+        if method is not None and method not in METHODS:
+            raise ValueError(
+                f"snapshot.method: expected one of {', '.join(METHODS)}, got {method!r}"
+            )
         est = estimation.from_state(snap["estimator"])
         if (est.m, est.n) != (self.m, self.n):
             raise ValueError(f"snapshot: estimator is {est.m}×{est.n}, not {self.m}×{self.n}")
+        # finite after scaling too: Â entries of 1.7e308 restored, and then every publish
+        # failed on Inf (the estimator exited five times before the file was moved aside)
+        with np.errstate(over="ignore", invalid="ignore"):
+            A = np.asarray(
+                est.jacobian_at(self.x) if est.needs_x and self.x is not None else est.jacobian
+            )
+            scaled = A * self.fscale[:, None]
+        if not np.isfinite(scaled).all():
+            raise ValueError("snapshot.estimator: its Jacobian is not finite in feature units")
         calibrations = snap.get("calibrations") or {}
-        if not isinstance(calibrations, dict) or not all(
-            isinstance(k, str) and isinstance(v, str) for k, v in calibrations.items()
+        if (
+            not isinstance(calibrations, dict)
+            or len(calibrations) > self.MAX_SENSORS
+            or not all(
+                isinstance(k, str) and isinstance(v, str) and len(k) <= 64 and len(v) <= 256
+                for k, v in calibrations.items()
+            )
         ):
-            raise ValueError("snapshot.calibrations: expected a map of sensor id to its id")
+            raise ValueError(
+                f"snapshot.calibrations: expected a map of at most {self.MAX_SENSORS} sensor "
+                "ids to their calibration ids"
+            )
         # The robot has moved since: no old sample is differenced with a new one.
         est.forget()
         self.estimator = est

@@ -11,6 +11,7 @@ from typing import Any
 
 from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.fusion import Fusion
+from sensorimotor.logic.simlock import ForeignSim, SimLock
 from sensorimotor.messages import Features, MessageError, decode, parse_request
 
 
@@ -25,16 +26,28 @@ class Ingest:
     motion : str
         ``command``: the motion is the commanded x_target's (the position interface's
         x_{t+1} = x_t + u_t); ``measured``: the measured x's.
+
+    Attributes
+    ----------
+    lock : SimLock
+        The one sim followed (on Fusion's clock, so that a replay hands over as the live
+        estimator did); states and features of another raise :class:`ForeignSim`.
     """
 
     def __init__(self, fusion: Fusion, keys: Keys, motion: str = "command"):
         if motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {motion!r}")
         self.fusion, self.keys, self.motion = fusion, keys, motion
+        self.lock = SimLock(clock=fusion.clock)
 
     def state(self, payload: bytes) -> tuple[list[dict[str, Any]], int]:
         """A ``robot/state``: (what the samples it unblocked did, its seq)."""
         msg = decode("robot_state", payload)
+        verdict = self.lock.state(msg["boot"])
+        if not verdict.use:
+            raise ForeignSim("a robot state", msg["boot"], self.lock.boot, verdict.first)
+        if verdict.new:  # another sim took over: the last one's history does not pair
+            self.fusion.sim_restarted(f"a new sim, boot {msg['boot']}")
         x = msg["x_target"] if self.motion == "command" else msg["x"]
         return self.fusion.on_state(msg.t, msg.seq, x), msg.seq
 
@@ -42,6 +55,7 @@ class Ingest:
         """A ``sensors/<id>/features`` put on ``key``: what it did (None: it waits for its
         robot state)."""
         msg = decode("features", payload)
+        self.lock.check("features", msg["boot"])
         sensor = self.keys.sensor_of(key)
         if msg["sensor"] != sensor:
             raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")

@@ -114,6 +114,11 @@ _D = defaults.CONTROLLER
 GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
 #: |yᵢ − yᵢ*| within this many times feature i's declared σ is reached (the default tolerance).
 NOISE_FLOOR = 3.0
+#: The largest |yᵢ − yᵢ*| / sᵢ, and |yᵢ*| / sᵢ, taken (sᵢ: feature i's scale): beyond it a
+#: target or a measurement is absurd, and the law's arithmetic would overflow (a target
+#: of 1e308 raised in sat() outside any error boundary, and, kept in the state file,
+#: stopped the controller at every restart).
+MAX_SCALED = 1e6
 #: Actions without progress towards a tour's waypoint before it is skipped.
 TOUR_PATIENCE = 20
 #: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
@@ -314,6 +319,11 @@ class Servo:
             raise ValueError(
                 f"target: expected {self.m} finite numbers ({', '.join(self.features)}), got {got}"
             )
+        try:
+            _within_scale("target", y, fs)
+        except ValueError:
+            self.counts["rejected_targets"] += 1
+            raise
         same = fs is self.feature_set and np.array_equal(y, self.target)
         self._targets[fs.names] = y
         self.target_features = list(fs.names)
@@ -340,7 +350,9 @@ class Servo:
             if key not in sets:
                 raise ValueError(f"targets: {key!r} is not a feature set of {self.scene.name}")
             fs = sets[key]
-            new[fs.names] = check.vector(f"targets[{key}]", y, fs.m)
+            new[fs.names] = _within_scale(
+                f"targets[{key}]", check.vector(f"targets[{key}]", y, fs.m), fs
+            )
         self._targets.update(new)
         if self.feature_set.names in new:
             self.target = new[self.feature_set.names]
@@ -617,9 +629,7 @@ class Servo:
         if seq is not None:
             seq, t = int(seq), None if t is None else float(t)
             if self.state_seq is not None and seq < self.state_seq:
-                self.latest.clear()  # the sim restarted: what was measured is of before
-                self._rivals.clear()
-                self.period = None
+                self.sim_restarted()
             elif self.state_seq is not None and seq > self.state_seq and t is not None:
                 if self.state_t is not None and t > self.state_t:
                     self.period = (t - self.state_t) / (seq - self.state_seq)
@@ -633,6 +643,14 @@ class Servo:
                 raise ValueError(f"x_min, x_max: expected x_min <= x_max, got {lo} and {hi}")
             bounds = (lo.copy(), hi.copy())
         self.x, self.bounds = x, bounds
+
+    def sim_restarted(self) -> None:
+        """The sim restarted (its seq went back, or another took over): what was
+        measured is of before, and the period is measured again."""
+        self.latest.clear()
+        self._rivals.clear()
+        self.period = None
+        self.state_seq = self.state_t = None
 
     def features_seen_since(self, state_seq: int) -> bool:
         """Whether every feature has been measured at or after robot state ``state_seq``."""
@@ -675,6 +693,16 @@ class Servo:
             return self._hold(u, "stale", "Jacobian stale (or the estimator gone)")
         y = self.y()
         e = y - self.target
+        with np.errstate(over="ignore", invalid="ignore"):
+            far = ~(np.abs(e / self.scale) <= MAX_SCALED)
+        if far.any():
+            # a measurement beyond any sense (1.7e308 once overflowed the law and stopped
+            # the controller): hold, and say which
+            self.counts["errors"] += 1
+            names = ", ".join(n for n, f in zip(self.features, far, strict=True) if f)
+            return self._hold(
+                u, "holding", f"y − y* beyond {MAX_SCALED:g} × the feature's scale: {names}"
+            )
         if self.e0_norm is None:
             self.e0_norm = float(np.linalg.norm(e))
         if self._probe_back is not None:
@@ -1027,6 +1055,19 @@ def _inwards(x: np.ndarray, j: int, size: float, lo: np.ndarray, hi: np.ndarray)
     up = hi[j] - x[j] >= x[j] - lo[j]
     room = (hi[j] - x[j]) if up else (x[j] - lo[j])
     return min(size, max(room, 0.0)) * (1.0 if up else -1.0)
+
+
+def _within_scale(name: str, y: np.ndarray, fs: FeatureSet) -> np.ndarray:
+    """``y`` (a target of ``fs``) if every |yᵢ| / sᵢ <= MAX_SCALED; ValueError naming it."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        far = ~(np.abs(y / np.asarray(fs.scale, dtype=float)) <= MAX_SCALED)
+    if far.any():
+        names = ", ".join(n for n, f in zip(fs.names, far, strict=True) if f)
+        raise ValueError(
+            f"{name}: {names} beyond {MAX_SCALED:g} times the feature's scale "
+            f"({', '.join(f'{v:g}' for v in fs.scale)})"
+        )
+    return y
 
 
 def _positive(name: str, value, zero: bool = False) -> float:

@@ -284,15 +284,42 @@ class Scene:
         self.reset()
 
     # ------------------------------------------------------------ parameters
+    #: How far a parameter may go from its nominal value, as a factor either way: a
+    #: stiffness of 1e300 gave 35 physics resets, an indentation of 0.3 m a home pose out
+    #: of reach (the experiments go to 3x).
+    PARAM_RANGE: ClassVar[float] = 20.0
+
+    def param_limits(self, key: str) -> tuple[float, float]:
+        """The range parameter ``key`` may take: its nominal value / and x PARAM_RANGE."""
+        nominal = self.PARAMS[key]
+        return nominal / self.PARAM_RANGE, nominal * self.PARAM_RANGE
+
     def set_params(self, params: dict[str, float]) -> None:
-        """Change scene parameters; raises ValueError naming an unknown or bad one."""
+        """Change scene parameters, all or none; raises ValueError naming an unknown or
+        bad one (out of :meth:`param_limits`, or one the scene cannot be built with:
+        the ground truth's twin is built with them first, so that a query after an
+        absurd set cannot fail)."""
+        new = dict(self.params)
         for key, value in params.items():
             if key not in self.PARAMS:
                 known = ", ".join(sorted(self.PARAMS))
                 raise ValueError(
                     f"params.{key}: unknown parameter of scene {self.name!r}; known: {known}"
                 )
-            self.params[key] = check.scalar(f"params.{key}", value, strict=True)
+            lo, hi = self.param_limits(key)
+            v = check.scalar(f"params.{key}", value, strict=True)
+            if not lo <= v <= hi:
+                raise ValueError(f"params.{key}: expected {lo:g} to {hi:g}, got {v:g}")
+            new[key] = v
+        if getattr(self, "_home_q", None) is not None and new != self.params:
+            # a live scene: the twin must build (its home within reach) before anything
+            # changes here
+            try:
+                twin = type(self)(new, self.control_period)
+            except (RuntimeError, ValueError, ArithmeticError) as exc:
+                raise ValueError(f"params: the scene cannot be built with {params}: {exc}") from exc
+            self._twin_scene = twin
+        self.params = new
         self._apply_params()
 
     def _apply_params(self) -> None:

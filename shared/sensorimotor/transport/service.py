@@ -164,6 +164,16 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
             _REFUSALS[key].warning("%s: request refused (%d bytes): %.200s", key, size, why)
             query.reply_err(reply_payload({"ok": False, "error": why}, fmt), encoding=encoding)
             return False
+        except Exception as exc:
+            # a fault of ours, not of the request: the service's error boundary all the
+            # same (a RuntimeError from the ultrasound twin's rebuild once ended the sim);
+            # the request's effects are the handler's to keep whole
+            why = f"internal error: {type(exc).__name__}: {exc}"[:500]
+            if key not in _REFUSALS:
+                _REFUSALS[key] = RateLimitedLog(logger)
+            _REFUSALS[key].warning("%s: %s", key, why)
+            query.reply_err(reply_payload({"ok": False, "error": why}, fmt), encoding=encoding)
+            return False
         query.reply(key, reply_payload(body, fmt), encoding=encoding)
         return True
     finally:
