@@ -75,6 +75,9 @@ def cli(argv=None) -> int | str:
     except ValueError as exc:  # bad settings, or a Zenoh config file that is not one
         print(f"router: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:  # its port is another's
+        print(f"router: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

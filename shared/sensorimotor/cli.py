@@ -26,12 +26,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -81,15 +79,22 @@ def _endpoint_address(endpoint: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
+def port_answers(host: str, port: int) -> bool:
+    """Whether something accepts a TCP connection on host:port now."""
+    try:
+        with socket.create_connection((host, port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
 def wait_for_port(host: str, port: int, timeout: float) -> bool:
     """Poll until a TCP connection to host:port succeeds, or ``timeout`` passes."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, port), timeout=0.5):
-                return True
-        except OSError:
-            time.sleep(0.1)
+        if port_answers(host, port):
+            return True
+        time.sleep(0.1)
     return False
 
 
@@ -375,6 +380,54 @@ def cmd_up(a: argparse.Namespace) -> int:
         from sensorimotor.config import LOG_LEVEL
 
         os.environ[LOG_LEVEL] = a.log_level
+    # Every service's arguments, checked as each service will check them, before
+    # anything starts: a refused setting once left `up` running the rest without it.
+    arguments: dict[str, list[str]] = {}
+    if not a.no_router:
+        arguments["router"] = ["--listen", a.router, "--robot", a.robot, *secure["router"]]
+    folder = lock = None
+    if "estimator" in wanted or "controller" in wanted:
+        try:
+            folder, lock = claim_state_folder(a.robot, a.state_dir, a.fresh)
+        except ValueError as exc:
+            print(f"sensorimotor up: {exc}", file=sys.stderr)
+            return 2
+    # What a restarted service must not forget: the estimator's snapshot, the
+    # controller's targets, in the robot's state folder (kept across runs).
+    kept = {}
+    if folder is not None:
+        kept = {
+            "estimator": ["--snapshot", str(folder / "estimator.msgpack")],
+            "controller": ["--state-file", str(folder / "controller.state")],
+        }
+    common = ["--robot", a.robot, "--connect", a.router]
+    for name in wanted:
+        arguments[name] = [
+            *common,
+            "--scene",
+            a.scene,
+            *secure[name],
+            *kept.get(name, []),
+            *per_service.get(name, []),
+        ]
+    problems = check_settings(arguments)
+    if problems:
+        if lock is not None:
+            lock.close()
+        print(
+            "sensorimotor up: nothing started; " + "\n  ".join(["bad settings:", *problems]),
+            file=sys.stderr,
+        )
+        return 2
+    if not a.no_router and port_answers(host, port):
+        if lock is not None:
+            lock.close()
+        print(
+            f"sensorimotor up: {a.router} is held by another process (another stack's "
+            "router?); choose a free port with --router, or join it with --no-router",
+            file=sys.stderr,
+        )
+        return 1
     stack = Stack(grace=a.grace)
     stopping = threading.Event()
 
@@ -383,28 +436,20 @@ def cmd_up(a: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
-    arguments: dict[str, list[str]] = {}
-    board = run_dir = None
+    board = None
     try:
+        if folder is not None:
+            print(f"[up] state folder {folder} (what the estimator learnt, the targets)")
         if not a.no_router:
-            arguments["router"] = ["--listen", a.router, "--robot", a.robot, *secure["router"]]
-            stack.start("router", arguments["router"])
-            if not wait_for_port(host, port, 15.0):
-                print(f"sensorimotor up: the router did not listen on {a.router}", file=sys.stderr)
+            router = stack.start("router", arguments["router"])
+            if not _router_listens(router, host, port, 15.0):
+                print(
+                    f"sensorimotor up: the router did not listen on {a.router}"
+                    + (f" (it exited with code {router.returncode})" if router.poll() else ""),
+                    file=sys.stderr,
+                )
                 return 1
-        common = ["--robot", a.robot, "--connect", a.router]
-        # What a restarted controller must not forget (its targets), for this run only.
-        run_dir = Path(tempfile.mkdtemp(prefix="sensorimotor-up-"))
-        kept = {"controller": ["--state-file", str(run_dir / "controller.state")]}
         for name in wanted:
-            arguments[name] = [
-                *common,
-                "--scene",
-                a.scene,
-                *secure[name],
-                *kept.get(name, []),
-                *per_service.get(name, []),
-            ]
             stack.start(name, arguments[name])
         print(
             f"[up] running {', '.join(['router'] * (not a.no_router) + wanted)} for robot "
@@ -419,7 +464,15 @@ def cmd_up(a: argparse.Namespace) -> int:
             for name, rc in stack.poll():
                 stack.procs = [(n, p) for n, p in stack.procs if n != name]
                 restarts.record(name, rc)
-                if a.no_restart or rc == 2:  # 2: bad settings, which a restart repeats
+                if rc == 2:  # bad settings, which a restart repeats: the stack stops
+                    print(
+                        f"[up] {name} refused its settings (exit code 2): stopping the stack",
+                        flush=True,
+                    )
+                    code = 2
+                    stopping.set()
+                    break
+                if a.no_restart:
                     print(f"[up] {name} exited with code {rc}; not restarted", flush=True)
                     code = code or (rc if rc else 0)
                     continue
@@ -435,11 +488,106 @@ def cmd_up(a: argparse.Namespace) -> int:
         if board is not None:
             board.close()
         stack.stop()
-        if run_dir is not None:
-            shutil.rmtree(run_dir, ignore_errors=True)
+        if lock is not None:
+            lock.close()
         for s, h in old.items():
             signal.signal(s, h)
     return code
+
+
+def _router_listens(router: subprocess.Popen, host: str, port: int, timeout: float) -> bool:
+    """Whether ``router`` came up listening on host:port within ``timeout``: the port
+    answers while the process still runs (a router that could not bind exits, and the
+    port that answers then is someone else's)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if router.poll() is not None:
+            return False
+        if port_answers(host, port):
+            time.sleep(0.3)  # a router that lost the race to bind exits at once
+            return router.poll() is None
+        time.sleep(0.1)
+    return False
+
+
+def state_folder(robot: str, given: str | None = None, environ=None) -> Path:
+    """Where ``up`` keeps what a robot's stack learnt: ``given``, else
+    ``$XDG_STATE_HOME/sensorimotor/<robot>``, else ``~/.local/state/sensorimotor/<robot>``."""
+    if given:
+        return Path(given).expanduser().resolve()
+    environ = os.environ if environ is None else environ
+    base = environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base).expanduser().resolve() / "sensorimotor" / robot
+
+
+#: The files of a state folder, each a service's (moved aside together by --fresh).
+STATE_FILES = ("estimator.msgpack", "controller.state")
+
+
+def claim_state_folder(robot: str, given: str | None, fresh: bool):
+    """The state folder, made and locked for this ``up`` (the lock is the open file
+    returned; closing it releases the folder); with ``fresh`` its files are first moved
+    into ``previous-<time>/`` beside them (nothing learnt is deleted).  ValueError when
+    another ``up`` holds it: two estimators writing one snapshot would each restore the
+    other's."""
+    import fcntl
+
+    folder = state_folder(robot, given)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = open(folder / "up.lock", "a+")
+    except OSError as exc:
+        raise ValueError(f"--state-dir: cannot use {folder}: {exc}") from exc
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.seek(0)
+        holder = lock.read().strip() or "?"
+        lock.close()
+        raise ValueError(
+            f"the state folder {folder} is held by another sensorimotor up (pid {holder}); "
+            "give this stack its own with --state-dir, or another --robot"
+        ) from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(str(os.getpid()))
+    lock.flush()
+    if fresh:
+        present = [folder / f for f in STATE_FILES if (folder / f).exists()]
+        if present:
+            aside = folder / f"previous-{time.strftime('%Y%m%dT%H%M%S')}"
+            aside.mkdir(exist_ok=True)
+            for f in present:
+                f.rename(aside / f.name)
+            names = ", ".join(f.name for f in present)
+            print(f"[up] --fresh: the last run's {names} moved to {aside}")
+    return folder, lock
+
+
+def check_settings(arguments: dict[str, list[str]]) -> list[str]:
+    """Each service's arguments parsed as the service itself parses them (its settings
+    from the same environment and files): what each refuses, by service."""
+    import contextlib
+    import importlib
+    import io
+
+    problems = []
+    for name, args in arguments.items():
+        try:
+            module = importlib.import_module(f"services.{name}.main")
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                if hasattr(module, "parse"):
+                    module.parse(args)
+                else:  # a sensor kind: the shared sensor shell's
+                    from services.sensor.main import parse as sensor_parse
+
+                    sensor_parse(name, args)
+        except SystemExit:  # argparse's own error
+            problems.append(f"{name}: {err.getvalue().strip().splitlines()[-1]}")
+        except (ValueError, ImportError) as exc:
+            problems.append(f"{name}: {exc}")
+    return problems
 
 
 class _Board:
@@ -916,6 +1064,18 @@ def build_parser() -> argparse.ArgumentParser:
         const=8765,
         metavar="PORT",
         help="the live view for the Foxglove app on ws://127.0.0.1:PORT (default 8765)",
+    )
+    up.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        help="where the estimator's snapshot and the controller's targets are kept across "
+        "runs and crashes (default: $XDG_STATE_HOME/sensorimotor/<robot>)",
+    )
+    up.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start from A0 and the default target: the state folder's files are moved "
+        "aside, into its previous-<time>/",
     )
     up.add_argument("--grace", type=float, default=5.0, help="seconds to stop before SIGKILL")
     up.add_argument(

@@ -81,6 +81,10 @@ def open_session(bus: BusSettings) -> zenoh.Session:
         try:
             return zenoh.open(zenoh_config(bus))
         except zenoh.ZError as exc:
+            if bus.mode == "router":
+                # a router waits for no one: what fails is its own listening (the port
+                # is another's), and retrying it would only hide that for 30 s
+                raise ConnectionError(f"bus.listen: cannot listen on {bus.listen}: {exc}") from exc
             if time.monotonic() >= deadline:
                 raise ConnectionError(
                     f"bus.connect: no Zenoh router answered at {bus.connect} within "
