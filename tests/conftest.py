@@ -23,6 +23,19 @@ def pytest_runtest_makereport(item, call):
     return rep
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _state_home(tmp_path_factory):
+    """``sensorimotor up`` keeps what a stack learnt under $XDG_STATE_HOME: the tests'
+    stacks keep it in a folder of the run's own, never in the user's home."""
+    old = os.environ.get("XDG_STATE_HOME")
+    os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("state"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_STATE_HOME", None)
+    else:
+        os.environ["XDG_STATE_HOME"] = old
+
+
 @pytest.fixture
 def port() -> int:
     return free_port()

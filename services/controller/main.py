@@ -127,6 +127,23 @@ class ControllerSettings:
 
     def __post_init__(self):
         scene_class(self.scene)  # a known scene, or a ValueError naming it
+        config.check_bounds(self, BOUNDS)
+
+
+#: The settings' ranges that the logic's own checks leave open (seconds, counts, and
+#: converged_fraction, a share of the error).
+BOUNDS = {
+    "stale_after": (1e-2, 60.0),
+    "stale_periods": (0, 1000),
+    "converged_fraction": (1e-6, 1.0),
+    "stall_after": (0, 100_000),
+    "lockstep_wait": (0.0, 10.0),
+    "realtime_wait": (0.0, 1.0),
+    "recover_after": (0, 100_000),
+    "probe_after": (0, 100_000),
+    "explore_tries": (0, 100),
+    "explore_wait": (0, 100_000),
+}
 
 
 def make_servo(s: ControllerSettings) -> Servo:
@@ -165,7 +182,8 @@ class ControllerService:
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0, "foreign": 0}
-        self.lock = SimLock()  # the one sim followed: its states, and what measured it
+        # the one sim followed (of this stack): its states, and what measured it
+        self.lock = SimLock(stack=settings.bus.stack)
         self._unsaved, self._saved_at = False, float("-inf")
         self._load_targets()
         self._bad = RateLimitedLog(log)
@@ -240,7 +258,7 @@ class ControllerService:
     def on_state(self, sample) -> None:
         try:
             msg = decode("robot_state", sample.payload.to_bytes())
-            verdict = self.lock.state(msg["boot"])
+            verdict = self.lock.state(msg["boot"], msg["stack"])
             if not verdict.use:
                 raise ForeignSim("a robot state", msg["boot"], self.lock.boot, verdict.first)
         except INPUT_ERRORS as exc:

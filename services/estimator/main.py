@@ -57,6 +57,16 @@ _D = defaults.ESTIMATOR
 #: Services whose liveliness tokens are not sensors.
 
 
+#: The settings' ranges (seconds, and robot states for seq_window).
+BOUNDS = {
+    "stale_after": (1e-2, 60.0),
+    "pair_timeout": (1e-2, 60.0),
+    "seq_window": (1, 1000),
+    "heartbeat": (1e-2, 60.0),
+    "snapshot_every": (0.1, 3600.0),
+}
+
+
 @dataclasses.dataclass
 class EstimatorSettings:
     """Settings of the estimator service ([bus] and the top level).
@@ -111,6 +121,7 @@ class EstimatorSettings:
     motion: str = "command"
 
     def __post_init__(self):
+        config.check_bounds(self, BOUNDS)
         if self.motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {self.motion!r}")
         scene_class(self.scene)  # a known scene, or a ValueError naming it
@@ -136,7 +147,7 @@ class EstimatorService:
             seq_window=settings.seq_window,
             announced_only=settings.announced_only,
         )
-        self.ingest = Ingest(self.fusion, self.keys, settings.motion)
+        self.ingest = Ingest(self.fusion, self.keys, settings.motion, settings.bus.stack)
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "state": 0, "foreign": 0}

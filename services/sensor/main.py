@@ -83,6 +83,9 @@ class SensorService:
     def on_world(self, sample) -> None:
         try:
             world = decode("world_state", sample.payload.to_bytes())
+            stack = self.settings.bus.stack
+            if stack and world["stack"] != stack:
+                raise ValueError(f"stack: a world state of stack {world['stack']!r}, not {stack!r}")
             reading = self.sensor.sample(world)
         except INPUT_ERRORS as exc:
             self.rejected += 1

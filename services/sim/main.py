@@ -47,6 +47,15 @@ _D = defaults.SIM
 MODES = ("lockstep", "realtime")
 
 
+#: The settings' ranges: seconds, and realtime pacing (sim seconds per wall second).
+BOUNDS = {
+    "control_period": (1e-4, 1.0),
+    "command_timeout": (1e-3, 60.0),
+    "republish": (1e-2, 60.0),
+    "speed": (0.0, 100.0),
+}
+
+
 @dataclasses.dataclass
 class SimSettings:
     """Settings of the sim service (section names as in TOML: [bus], params = {...})."""
@@ -65,11 +74,7 @@ class SimSettings:
         scene_class(self.scene)  # a known scene, or a ValueError naming it
         if self.mode not in MODES:
             raise ValueError(f"mode: expected lockstep or realtime, got {self.mode!r}")
-        for name in ("control_period", "command_timeout", "republish"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected a positive number of seconds")
-        if not self.speed >= 0:
-            raise ValueError(f"speed: expected a number >= 0, got {self.speed!r}")
+        config.check_bounds(self, BOUNDS)
 
 
 #: This service's settings (``sensorimotor up`` checks the environment against them).
@@ -121,9 +126,15 @@ class Sim:
             x_min=x_min,
             x_max=x_max,
             boot=self.boot,
+            stack=settings.bus.stack,
         )
         self._encode_world = Encoder(
-            "world_state", self.source, scene=sc.name, model=sc.model_hash, boot=self.boot
+            "world_state",
+            self.source,
+            scene=sc.name,
+            model=sc.model_hash,
+            boot=self.boot,
+            stack=settings.bus.stack,
         )
 
     # ----------------------------------------------------------- wiring
@@ -149,7 +160,7 @@ class Sim:
         return (
             f"scene {sc.name} ({self.settings.mode}), n={sc.n}, features "
             f"{list(sc.feature_names)}, control period {sc.control_period:.3f} s, on "
-            f"{self.settings.bus.connect}, boot {self.boot}"
+            f"{self.settings.bus.connect}, boot {self.boot}, stack {self.settings.bus.stack!r}"
         )
 
     def summary(self) -> str:
@@ -304,6 +315,7 @@ class Sim:
                 "scene": self.scene.name,
                 "mode": self.settings.mode,
                 "boot": self.boot,
+                "stack": self.settings.bus.stack,
                 "foreign_commands": self.foreign,
                 "t": self.scene.time,
                 "seq": self.seq,

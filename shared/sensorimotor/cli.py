@@ -380,6 +380,10 @@ def cmd_up(a: argparse.Namespace) -> int:
         from sensorimotor.config import LOG_LEVEL
 
         os.environ[LOG_LEVEL] = a.log_level
+    # The stack's id, for every service it starts: they follow only its own sim, even on
+    # a bus another stack reached (sensorimotor.logic.simlock).  The router's port names
+    # it, so that an `up --no-router` joining the same router joins the same stack.
+    os.environ.setdefault("SENSORIMOTOR_BUS_STACK", f"up{port}")
     # Every service's arguments, checked as each service will check them, before
     # anything starts: a refused setting once left `up` running the rest without it.
     arguments: dict[str, list[str]] = {}

@@ -61,6 +61,11 @@ class BusSettings:
         A Zenoh JSON5 configuration file (TLS, credentials, access control), read first;
         the settings above are applied on top of it.  Empty: the ``ZENOH_CONFIG``
         environment variable, Zenoh's own, else none.
+    stack : str
+        Which stack the service belongs to: the sim stamps it on its states, and the
+        estimator, the controller and the sensors use only a sim of their own stack
+        (:mod:`sensorimotor.logic.simlock`).  ``sensorimotor up`` sets it for every
+        service it starts; "": any stack's (the first sim heard).
     """
 
     robot: str = "robot"
@@ -70,6 +75,7 @@ class BusSettings:
     connect_timeout: float = 30.0
     watchdog: float = 30.0
     zenoh_config: str = ""
+    stack: str = ""
 
     def __post_init__(self):
         for name in ("connect", "listen"):
@@ -84,12 +90,30 @@ class BusSettings:
                     f"bus.{name}: expected a list of endpoints like "
                     f"'tcp/127.0.0.1:7447', got {value!r}"
                 )
+        check_bounds(self, {"connect_timeout": (0.1, 3600.0)}, "bus.")
+        if self.watchdog != 0:  # 0: off; else long enough for a loop's slowest turn
+            check_bounds(self, {"watchdog": (1.0, 3600.0)}, "bus.")
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"bus.mode: expected client, peer or router, got {self.mode!r}")
+        if len(self.stack) > 64 or any(c in self.stack for c in "/*$?# "):
+            raise ValueError(
+                f"bus.stack: expected a plain name of at most 64 characters, got {self.stack!r}"
+            )
         if not self.robot or "/" in self.robot or any(c in self.robot for c in "*$?#"):
             raise ValueError(
                 f"bus.robot: expected a plain name without / * $ ? #, got {self.robot!r}"
             )
+
+
+def check_bounds(settings, bounds: dict[str, tuple[float, float]], prefix: str = "") -> None:
+    """Each setting named in ``bounds`` within its closed range [lo, hi] (None passes):
+    settings are checked against explicit bounds, not only their types (a control period
+    of 200 s, a watchdog of 1 ms that crash-looped every service, a speed of 1e9 were
+    all accepted).  ValueError naming the first one out of range."""
+    for name, (lo, hi) in bounds.items():
+        v = getattr(settings, name)
+        if v is not None and not lo <= v <= hi:  # (NaN fails both)
+            raise ValueError(f"{prefix}{name}: expected {lo:g} to {hi:g}, got {v!r}")
 
 
 def _hints(cls) -> dict[str, Any]:

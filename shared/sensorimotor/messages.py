@@ -107,6 +107,10 @@ def _names(name, value):
         raise MessageError(f"{name}: expected a list of strings")
     if len(value) > MAX_NAMES:
         raise MessageError(f"{name}: {len(value)} names, more than the {MAX_NAMES} allowed")
+    if len(set(value)) != len(value):
+        # ["kappa", "kappa"] twice once stopped the estimator: one row, two values
+        twice = next(v for v in value if value.count(v) > 1)
+        raise MessageError(f"{name}: {twice!r} more than once")
     if not all(0 < len(v) <= MAX_NAME for v in value):
         raise MessageError(f"{name}: expected names of 1 to {MAX_NAME} characters")
     return list(value)
@@ -172,9 +176,10 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "tracking_error": _float,  # ‖x − x_target‖
         "commands": _int,  # commands applied so far
         "rejected": _int,  # commands rejected so far
-        # the sim's boot id, new at each start: consumers follow one sim (absent: an
-        # older sim that did not say)
+        # the sim's boot id, new at each start, and its stack: consumers follow one sim
+        # (absent: an older sim that did not say)
         "boot": _optional(_boot),
+        "stack": _optional(_boot),
     },
     # sim → sensors: what a sensor needs to simulate its measurement
     "world_state": {
@@ -185,6 +190,7 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "qvel": _array(None),
         "sensordata": _map(_array(None)),  # MuJoCo sensors by name (wrist force, torque)
         "boot": _optional(_boot),  # as robot_state's
+        "stack": _optional(_boot),
     },
     # controller → sim
     "command": {

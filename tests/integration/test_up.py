@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -13,7 +14,8 @@ import pytest
 import zenoh
 
 from sensorimotor.cli import available_services, scene_services
-from tests.conftest import client_config
+from sensorimotor.transport.local import ROOT
+from tests.conftest import client_config, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -33,6 +35,13 @@ def alive(endpoint: str, robot: str, want: set[str], timeout: float = 20.0) -> s
             pass
         time.sleep(0.2)
     return keys
+
+
+def _env() -> dict[str, str]:
+    """The environment a service runs in from the checkout (no SENSORIMOTOR_ setting)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SENSORIMOTOR_")}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "shared")])
+    return env
 
 
 def _children(pid: int) -> list[int]:
@@ -164,6 +173,20 @@ def _running(pid: int) -> bool:
         ({}, ["--method", "magic"], "--method: expected one of broyden"),
         ({}, ["--option", "output=samples"], "--option: expected KIND.NAME=VALUE"),
         ({}, ["--option", "force.bias=1"], "arguments for force, which this stack does not start"),
+        # each of these once started the rest of the stack, or crash-looped a service
+        ({}, ["--target", "0,1e308"], "controller: target: theta beyond 1e+06 times"),
+        ({"SENSORIMOTOR_CONTROL_PERIOD": "200"}, [], "sim: control_period: expected 0.0001 to 1"),
+        ({"SENSORIMOTOR_SPEED": "1e9"}, [], "sim: speed: expected 0 to 100"),
+        ({"SENSORIMOTOR_BUS_WATCHDOG": "0.001"}, [], "router: bus.watchdog: expected 1 to 3600"),
+        ({"SENSORIMOTOR_HEARTBEAT": "-1"}, [], "estimator: heartbeat: expected 0.01 to 60"),
+        ({"SENSORIMOTOR_SNAPSHOT_EVERY": "-1"}, [], "estimator: snapshot_every: expected 0.1"),
+        ({"SENSORIMOTOR_CONVERGED_FRACTION": "1e9"}, [], "controller: converged_fraction: expect"),
+        ({"SENSORIMOTOR_PARAMS": '{"window": 1e8}'}, [], "sim: params.window: unknown parameter"),
+        (
+            {"SENSORIMOTOR_PARAMS": '{"stiffness": 1e300}'},
+            [],
+            "sim: params.stiffness: expected 0.1 to 40",
+        ),
     ],
 )
 def test_up_refuses_bad_settings_before_starting_anything(port, env, args, message):
@@ -291,3 +314,112 @@ def test_restarts_back_off_while_a_service_keeps_exiting_and_reset_once_it_runs(
     assert waits == [1.0, 2.0, 4.0, 8.0, 16.0, 30.0, 30.0]
     now[0] += 61.0  # ran a minute: the next exit is restarted quickly again
     assert r.exited("sim") == 1.0 and r.count["sim"] == 8
+
+
+def test_up_refuses_a_port_another_process_holds(port):
+    """Its services would otherwise join whatever holds it: another stack's router."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", port))
+        held.listen()
+        out = subprocess.run(
+            [sys.executable, "-m", "sensorimotor.cli", "up", "--router", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert f"tcp/127.0.0.1:{port} is held by another process" in out.stderr
+    assert "[up] started" not in out.stdout
+
+
+def test_a_router_that_cannot_listen_says_so_at_once(port):
+    """Not 30 s of retries that look like a router not answering."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", port))
+        held.listen()
+        t0 = time.monotonic()
+        out = subprocess.run(
+            [sys.executable, "-m", "services.router.main", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+            env=_env(),
+        )
+    assert time.monotonic() - t0 < 10
+    assert out.returncode == 1
+    assert f"bus.listen: cannot listen on ['tcp/127.0.0.1:{port}']" in out.stderr
+
+
+def test_two_ups_of_one_robot_do_not_share_a_state_folder(port, tmp_path):
+    endpoint, expected, first = _up_beam(port, "sharedstate")
+    try:
+        alive(endpoint, "sharedstate", expected)
+        out = subprocess.run(
+            [
+                *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "sharedstate"),
+                *("--router", f"tcp/127.0.0.1:{free_port()}"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert out.returncode == 2, out.stdout + out.stderr
+        assert "is held by another sensorimotor up" in out.stderr
+        assert "give this stack its own with --state-dir" in out.stderr
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=30)
+
+
+def _estimator(endpoint: str, robot: str) -> dict | None:
+    with zenoh.open(client_config(endpoint)) as s:
+        for r in s.get(f"sensorimotor/{robot}/estimator/state?format=json", timeout=3.0):
+            if r.ok is not None:
+                return json.loads(r.ok.payload.to_bytes())
+    return None
+
+
+def test_up_keeps_what_was_learnt_across_a_sigkill(port, capsys):
+    """The estimator's snapshot lives in the robot's state folder: a SIGKILLed estimator
+    comes back with the Jacobian of its last snapshot, and says so (under up it once came
+    back from A0: its Jacobian 52% away, its updates from 209 to 74)."""
+    import numpy as np
+
+    endpoint, expected, proc = _up_beam(port, "keeps")
+    try:
+        assert alive(endpoint, "keeps", expected) == expected
+        deadline = time.monotonic() + 60
+        while True:  # learnt something, and saved it (every 5 s)
+            before = _estimator(endpoint, "keeps")
+            if before and before["updates"] >= 40 and before["snapshots"]["saved"] >= 1:
+                break
+            assert time.monotonic() < deadline, before
+            time.sleep(0.5)
+        time.sleep(5.5)  # one more snapshot, of what it holds now
+        before = _estimator(endpoint, "keeps")
+        pid = _child_running(proc.pid, "services.estimator.main")
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 40
+        after = None
+        while after is None or after["snapshots"]["loaded"] != 1:
+            assert time.monotonic() < deadline, after
+            time.sleep(0.3)
+            after = _estimator(endpoint, "keeps")
+        A0, A1 = np.array(before["jacobian"]), np.array(after["jacobian"])
+        change = float(np.linalg.norm(A1 - A0) / np.linalg.norm(A0))
+        with capsys.disabled():
+            print(
+                f"\n[sigkill under up] updates {before['updates']} → {after['updates']} "
+                f"restored; ‖Â_after − Â_before‖/‖Â_before‖ = {change:.4f}"
+            )
+        assert after["updates"] >= 40
+        assert change < 0.05, (before["jacobian"], after["jacobian"])
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    folder = os.path.join(os.environ["XDG_STATE_HOME"], "sensorimotor", "keeps")
+    assert f"[up] state folder {folder}" in out
+    assert f"restored {folder}/estimator.msgpack: kalman" in out, out[-3000:]

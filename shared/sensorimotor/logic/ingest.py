@@ -29,21 +29,23 @@ class Ingest:
 
     Attributes
     ----------
+    stack : str
+        The stack whose sim is followed ("": the first heard).
     lock : SimLock
         The one sim followed (on Fusion's clock, so that a replay hands over as the live
         estimator did); states and features of another raise :class:`ForeignSim`.
     """
 
-    def __init__(self, fusion: Fusion, keys: Keys, motion: str = "command"):
+    def __init__(self, fusion: Fusion, keys: Keys, motion: str = "command", stack: str = ""):
         if motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {motion!r}")
         self.fusion, self.keys, self.motion = fusion, keys, motion
-        self.lock = SimLock(clock=fusion.clock)
+        self.lock = SimLock(clock=fusion.clock, stack=stack)
 
     def state(self, payload: bytes) -> tuple[list[dict[str, Any]], int]:
         """A ``robot/state``: (what the samples it unblocked did, its seq)."""
         msg = decode("robot_state", payload)
-        verdict = self.lock.state(msg["boot"])
+        verdict = self.lock.state(msg["boot"], msg["stack"])
         if not verdict.use:
             raise ForeignSim("a robot state", msg["boot"], self.lock.boot, verdict.first)
         if verdict.new:  # another sim took over: the last one's history does not pair

@@ -9,6 +9,13 @@ refuses commands meant for another.  (With the same robot id on one bus, one con
 once drove the other's beam: ∂κ/∂px came out at +84 against a truth of −253, and the
 loop diverged into a workspace bound.)
 
+Which sim is "its own" is the stack's to say: a stack id (``bus.stack``, which
+``sensorimotor up`` sets for every service it starts) stamped on the sim's states
+beside its boot.  A consumer with a stack id follows only a sim of that stack; one
+without follows the first sim it hears.  (Two stacks bridged by a router told to
+connect to the other's: without the stack id, the second stack's estimator and
+controller followed the first stack's sim, heard first, and the second loop went stale.)
+
 The lock passes to a new boot when its sim has gone: its liveliness token went
 (:meth:`SimLock.gone`), or it has been silent for ``handover`` seconds, as a sim
 restarted under compose or ``sensorimotor up`` is.  A message that names no boot (an
@@ -51,25 +58,30 @@ class SimLock:
         over (a restarted sim has a new boot id).
     clock : callable
         Seconds, monotonic.
+    stack : str
+        The stack followed ("": any); a sim of another stack is refused.
     """
 
     #: Foreign boots named in :meth:`report` (more are counted together): a flood of
     #: made-up ids must not grow the consumer.
     NAMED = 8
 
-    def __init__(self, handover: float = 3.0, clock=time.monotonic):
+    def __init__(self, handover: float = 3.0, clock=time.monotonic, stack: str = ""):
         if not handover > 0:
             raise ValueError(f"handover: expected a positive number of seconds, got {handover!r}")
         self.handover, self.clock = float(handover), clock
+        self.stack = stack  # "": any stack's sim
         self.boot: str | None = None
         self._heard = float("-inf")
         self.refused: dict[str, int] = {}  # foreign boot -> messages refused
         self.others = 0  # refused from boots past the NAMED
         self.handovers = 0
 
-    def state(self, boot: str | None) -> Verdict:
-        """A robot state of sim ``boot``: whether to use it."""
+    def state(self, boot: str | None, stack: str | None = None) -> Verdict:
+        """A robot state of sim ``boot`` of stack ``stack``: whether to use it."""
         now = self.clock()
+        if self.stack and stack != self.stack:  # another stack's sim, whatever its boot
+            return Verdict(False, first=self._count(boot or "?"))
         if boot == self.boot:
             self._heard = now
             return Verdict(True)
@@ -106,6 +118,7 @@ class SimLock:
 
     def report(self) -> dict:
         return {
+            "stack": self.stack,
             "boot": self.boot,
             "refused": dict(self.refused),
             "refused_others": self.others,
