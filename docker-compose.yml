@@ -129,8 +129,11 @@ services:
 
   estimator:
     <<: *service
+    # --sensors: the sensor services this file declares, the only ones it adopts (a
+    # stranger with a token and features is ignored; `sensorimotor swap` adopts others)
     command: ["python", "-m", "services.estimator.main",
-              "--method", "${METHOD:-kalman}", "--snapshot", "/data/estimator.msgpack"]
+              "--method", "${METHOD:-kalman}", "--snapshot", "/data/estimator.msgpack",
+              "--sensors", "camera,tracker,force,ultrasound"]
     volumes:
       - estimator-data:/data
     healthcheck:
@@ -141,7 +144,7 @@ services:
     <<: *service
     # its targets survive a restart (the default target otherwise)
     command: ["python", "-m", "services.controller.main", "--state-file",
-              "/data/controller.state"]
+              "/data/controller.state", "--sensors", "camera,tracker,force,ultrasound"]
     volumes:
       - controller-data:/data
     depends_on:

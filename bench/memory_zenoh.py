@@ -85,8 +85,12 @@ def run_tour(method: str, path: Path, steps: int, scratch: bool = False) -> tupl
         stack.wait_alive("recorder", timeout=30)
         stack.start("sim", "--scene", "beam", "--mode", "lockstep")
         stack.start("tracker", "--scene", "beam")
-        stack.start("estimator", "--scene", "beam", "--method", method, env=estimator_env)
-        stack.start("controller", "--scene", "beam")
+        # (the tracker is this stack's sensor, not the scene's default camera)
+        stack.start(
+            "estimator", "--scene", "beam", "--method", method, "--sensors", "tracker",
+            env=estimator_env,
+        )  # fmt: skip
+        stack.start("controller", "--scene", "beam", "--sensors", "tracker")
         stack.wait_alive("sim", "tracker", "estimator", "controller", timeout=90)
         wait_for(lambda: controller(stack).get("features") is not None, 60, "the loop")
         for k, region in enumerate(TOUR):

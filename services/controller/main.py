@@ -37,6 +37,7 @@ from sensorimotor import config, defaults, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import NOT_SENSORS, Keys
+from sensorimotor.logic.roster import Roster, sensors_argument, stack_sensors
 from sensorimotor.logic.servo import Servo
 from sensorimotor.logic.simlock import ForeignSim, SimLock
 from sensorimotor.messages import (
@@ -101,6 +102,10 @@ class ControllerSettings:
         The probe of a column of Â that is unknown (exactly zero), as a fraction of the
         box, how many doubling probes it gets (0: never explore), and the actions
         between rounds of them.
+    sensors : list of str, optional
+        The sensors that are part of the stack (sensorimotor.logic.roster): only their
+        features are used, and others join by the ``adopt`` op; default the scene's
+        sensor services.
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
@@ -124,6 +129,7 @@ class ControllerSettings:
     explore_fraction: float = _D["explore_fraction"]
     explore_tries: int = _D["explore_tries"]
     explore_wait: int = _D["explore_wait"]
+    sensors: list[str] | None = None
 
     def __post_init__(self):
         scene_class(self.scene)  # a known scene, or a ValueError naming it
@@ -184,6 +190,8 @@ class ControllerService:
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0, "foreign": 0}
         # the one sim followed (of this stack): its states, and what measured it
         self.lock = SimLock(stack=settings.bus.stack)
+        self.roster = Roster(stack_sensors(settings.scene, settings.sensors))
+        self._tokens: set[str] = set()  # sensors' tokens alive now, members or not
         self._unsaved, self._saved_at = False, float("-inf")
         self._load_targets()
         self._bad = RateLimitedLog(log)
@@ -216,8 +224,12 @@ class ControllerService:
             if name == "estimator":
                 self.servo.on_estimator_gone()
             self.servo.on_sensor_gone(name)
+            self._tokens.discard(name)
         elif name not in NOT_SENSORS:
-            self.servo.on_sensor_alive(name)
+            if len(self._tokens) < 256:
+                self._tokens.add(name)  # (an adopt op takes a sensor alive already)
+            if self.roster.admits(name):
+                self.servo.on_sensor_alive(name)
 
     def _reject(self, what: str, exc: Exception) -> None:
         if isinstance(exc, ForeignSim):  # another sim's: counted, logged once per sim
@@ -231,8 +243,10 @@ class ControllerService:
     # ---------------------------------------------------------------- inputs
     def on_features(self, sample) -> None:
         try:
-            msg = decode("features", sample.payload.to_bytes())
             sensor = self.keys.sensor_of(sample.key_expr)
+            if not self.roster.admits(sensor):
+                return  # not part of the stack: counted in the roster, not decoded
+            msg = decode("features", sample.payload.to_bytes())
             if msg["sensor"] != sensor:
                 raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
             self.lock.check("features", msg["boot"])
@@ -345,6 +359,7 @@ class ControllerService:
     OPS: ClassVar[dict[str, tuple[str, ...]]] = {
         "gains": ("gain", "limit", "damping"),
         "explore": ("poses", "amplitude", "step", "seed", "key_poses", "settle", "cancel"),
+        "adopt": ("sensor",),
     }
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -355,6 +370,13 @@ class ControllerService:
         request = {"op": "gains", **request}
         op = check_request(request, self.OPS)
         fields = {k: v for k, v in request.items() if k != "op"}
+        if op == "adopt":  # an operator's swap: this sensor is part of the stack now
+            sensor = fields.get("sensor")
+            new = self.roster.adopt(sensor)
+            if new and sensor in self._tokens:
+                self.servo.on_sensor_alive(sensor)
+            log.info("adopted sensor %s", sensor)
+            return {"ok": True, "op": "adopt", "sensor": sensor, "new": new}
         if op == "explore":
             if fields.pop("cancel", False) is True:
                 if fields:
@@ -373,6 +395,7 @@ class ControllerService:
             **self.servo.report(),
             "rejected_messages": dict(self.rejected),
             "sim": self.lock.report(),
+            "roster": self.roster.report(),
             "commands_sent": self.seq,
         }
 
@@ -454,6 +477,7 @@ def parse(argv=None) -> ControllerSettings:
     ap.add_argument("--damping", type=float)
     ap.add_argument("--stale-after", type=float)
     ap.add_argument("--state-file", help="keep the targets there across restarts")
+    sensors_argument(ap)
     a = ap.parse_args(argv)
     target = config.float_list("--target", a.target) if a.target else None
     settings = config.load(
@@ -467,6 +491,7 @@ def parse(argv=None) -> ControllerSettings:
             "damping": a.damping,
             "stale_after": a.stale_after,
             "state_file": a.state_file,
+            "sensors": a.sensors,
         },
         service="controller",
     )

@@ -36,6 +36,7 @@ from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import METHODS, Fusion
 from sensorimotor.logic.ingest import Ingest
+from sensorimotor.logic.roster import sensors_argument, stack_sensors
 from sensorimotor.logic.simlock import ForeignSim
 from sensorimotor.messages import (
     INPUT_ERRORS,
@@ -104,6 +105,10 @@ class EstimatorSettings:
     motion : str
         ``command``: motion from the commanded pose x_target (the position interface's
         x_{t+1} = x_t + u_t); ``measured``: from the measured pose x.
+    sensors : list of str, optional
+        The sensors that are part of the stack (sensorimotor.logic.roster): only they
+        are adopted, and others join by the ``adopt`` op; default the scene's sensor
+        services.
     """
 
     bus: BusSettings = dataclasses.field(default_factory=BusSettings)
@@ -119,6 +124,7 @@ class EstimatorSettings:
     snapshot: str = ""
     snapshot_every: float = _D["snapshot_every"]
     motion: str = "command"
+    sensors: list[str] | None = None
 
     def __post_init__(self):
         config.check_bounds(self, BOUNDS)
@@ -147,7 +153,14 @@ class EstimatorService:
             seq_window=settings.seq_window,
             announced_only=settings.announced_only,
         )
-        self.ingest = Ingest(self.fusion, self.keys, settings.motion, settings.bus.stack)
+        self.ingest = Ingest(
+            self.fusion,
+            self.keys,
+            settings.motion,
+            settings.bus.stack,
+            sensors=stack_sensors(settings.scene, settings.sensors),
+        )
+        self._tokens: set[str] = set()  # sensors' tokens alive now, members or not
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = {"features": 0, "state": 0, "foreign": 0}
@@ -274,6 +287,10 @@ class EstimatorService:
         alive = sample.kind == zenoh.SampleKind.PUT
         if name == "sim" and not alive:
             self.ingest.lock.gone()  # a restarted sim (a new boot) is followed at once
+        if alive and len(self._tokens) < 256:
+            self._tokens.add(name)  # (an adopt op takes a sensor alive already)
+        elif not alive:
+            self._tokens.discard(name)
         if not self.ingest.alive(name, alive):
             return
         log.info("sensor %s %s", name, "appeared" if alive else "went away")
@@ -345,7 +362,9 @@ class EstimatorService:
                 "history": f.history,
                 "seq_window": f.seq_window,
                 "announced_only": f.announced_only,
+                "sensors": self.ingest.roster.members,
             },
+            "roster": self.ingest.roster.report(),
             "rejected_messages": dict(self.rejected),
             "errors": self.errors,
             "sim": self.ingest.lock.report(),
@@ -360,6 +379,7 @@ class EstimatorService:
         "save": ("path",),
         "load": ("path",),
         "explore": ("action", "shape"),
+        "adopt": ("sensor",),
     }
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -376,6 +396,13 @@ class EstimatorService:
             out = self.fusion.switch(method, params)
         elif op == "explore":
             out = self.fusion.explore(request.get("action"), request.get("shape"))
+        elif op == "adopt":  # an operator's swap: this sensor is part of the stack now
+            sensor = request.get("sensor")
+            new = self.ingest.roster.adopt(sensor)
+            if new and sensor in self._tokens:  # alive already: take it as it is
+                self.ingest.alive(sensor, True)
+                self._ask_info(sensor)
+            out = {"ok": True, "op": "adopt", "sensor": sensor, "new": new}
         elif op in ("save", "load"):
             path = str(self._snapshot_file(request.get("path")))
             if op == "save":
@@ -513,6 +540,7 @@ def parse(argv=None) -> EstimatorSettings:
     ap.add_argument("--snapshot", help="snapshot file, reloaded at start")
     ap.add_argument("--snapshot-every", type=float)
     ap.add_argument("--stale-after", type=float)
+    sensors_argument(ap)
     a = ap.parse_args(argv)
     return config.load(
         EstimatorSettings,
@@ -523,6 +551,7 @@ def parse(argv=None) -> EstimatorSettings:
             "snapshot": a.snapshot,
             "snapshot_every": a.snapshot_every,
             "stale_after": a.stale_after,
+            "sensors": a.sensors,
         },
         service="estimator",
     )

@@ -404,6 +404,14 @@ def cmd_up(a: argparse.Namespace) -> int:
             "estimator": ["--snapshot", str(folder / "estimator.msgpack")],
             "controller": ["--state-file", str(folder / "controller.state")],
         }
+    # The sensors that are part of this stack: the ones it starts (a stranger that
+    # holds a token and streams features is not adopted; see sensorimotor.logic.roster)
+    from sensorimotor.keys import NOT_SENSORS
+
+    members = ",".join(n for n in wanted if n not in NOT_SENSORS)
+    for name in ("estimator", "controller"):
+        if name in wanted and members:
+            kept.setdefault(name, []).extend(["--sensors", members])
     common = ["--robot", a.robot, "--connect", a.router]
     for name in wanted:
         arguments[name] = [
@@ -887,6 +895,28 @@ def cmd_target(a) -> int:
     return 0 if ok else 1
 
 
+def _adopt(a, sensor: str) -> int:
+    """Make ``sensor`` part of the stack: the adopt op of the estimator and the
+    controller, which use no stranger's features (sensorimotor.logic.roster)."""
+    import json
+
+    from sensorimotor.keys import Keys
+
+    keys = Keys(a.robot)
+    body = json.dumps({"op": "adopt", "sensor": sensor}).encode()
+    code = 0
+    with _client(a) as session:
+        for key in (keys.estimator_control, keys.controller_control):
+            ok, out = _query(session, key, body)
+            print(f"{key.rsplit('/', 2)[-2]}: {json.dumps(out)}", flush=True)
+            code = code or (0 if ok else 1)
+    return code
+
+
+def cmd_adopt(a) -> int:
+    return _adopt(a, a.sensor)
+
+
 def cmd_relocate(a) -> int:
     import json
 
@@ -1004,6 +1034,11 @@ def cmd_swap(a) -> int:
             file=sys.stderr,
         )
         return 2
+    # the new sensor is part of the stack from now: an operator's act, which the
+    # estimator and the controller are told (a sensor they were not would be ignored)
+    if _adopt(a, a.new):
+        print(f"sensorimotor swap: {a.new!r} was not adopted; nothing swapped", file=sys.stderr)
+        return 1
     steps = [
         [*compose, "stop", a.old],
         [*compose, "--profile", "alt", "up", "-d", "--no-deps", a.new],
@@ -1165,7 +1200,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("swap", help="docker compose: stop a sensor container, start another")
     sw.add_argument("old", help="service to stop, e.g. camera")
     sw.add_argument("new", help="service to start, e.g. tracker")
+    _bus_arguments(sw)
     sw.set_defaults(func=cmd_swap)
+    ad = sub.add_parser(
+        "adopt", help="make a sensor part of the stack (the estimator and controller use it)"
+    )
+    ad.add_argument("sensor", help="the sensor's id, e.g. tracker")
+    _bus_arguments(ad)
+    ad.set_defaults(func=cmd_adopt)
     return ap
 
 

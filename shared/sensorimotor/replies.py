@@ -43,6 +43,7 @@ REPLIES: dict[str, tuple[str, dict[str, tuple[tuple[str, ...], str]]]] = {
             "rejected_messages": ((O,), "messages refused, by kind (foreign: another sim's)"),
             "errors": ((I,), "faults of the loop's own work, each logged; it goes on"),
             "sim": ((O,), "the sim followed: boot, refused (by boot), handovers"),
+            "roster": ((O,), "the sensors that are part of the stack, and strangers"),
             "snapshots": ((O,), "saved, loaded, path"),
             "overruns": ((I,), "inputs dropped because the loop was behind"),
         },
@@ -75,6 +76,7 @@ REPLIES: dict[str, tuple[str, dict[str, tuple[tuple[str, ...], str]]]] = {
             "commands_sent": ((I,), "commands published"),
             "rejected_messages": ((O,), "messages refused, by kind (foreign: another sim's)"),
             "sim": ((O,), "the sim followed: boot, refused (by boot), handovers"),
+            "roster": ((O,), "the sensors that are part of the stack, and strangers"),
         },
     ),
     "controller/control": (

@@ -45,6 +45,13 @@ def estimator(procs):
     return st
 
 
+def adopt(procs, sensor: str) -> None:
+    """The operator's half of a swap: ``sensor`` is part of the stack (both services)."""
+    for key in ("estimator/control?format=json", "controller/control?format=json"):
+        ok, out = procs.query(key, json.dumps({"op": "adopt", "sensor": sensor}))
+        assert ok and out["new"], out
+
+
 def test_beam_reaches_the_default_and_a_json_target_relocation_and_swap(procs):
     start_stack(procs, "beam")
     st = converged(procs)
@@ -77,7 +84,9 @@ def test_beam_reaches_the_default_and_a_json_target_relocation_and_swap(procs):
     assert ev[0]["sensor"] == "camera" and ev[0]["inflated"]
     converged(procs)
 
-    # Swap: stop the camera, start the tracker; the tracker takes over κ, θ.
+    # Swap: stop the camera, start the tracker; the tracker takes over κ, θ (an
+    # operator's act: it is adopted first, as `sensorimotor swap` does).
+    adopt(procs, "tracker")
     procs.stop("camera")
     wait_for(lambda: state(procs)["status"] in ("holding", "stale"), timeout=10, what="a hold")
     procs.start("tracker", "--scene", "beam")
@@ -272,6 +281,7 @@ def test_the_units_survive_relocation_swap_and_restore_over_zenoh(procs, tmp_pat
     )
     converged(procs)
     times["relocated"] = time.monotonic() - t1
+    adopt(procs, "tracker")
     procs.stop("camera")
     t2 = time.monotonic()
     procs.start("tracker", "--scene", "beam")

@@ -48,7 +48,7 @@ import numpy as np
 from sensorimotor import defaults, estimation
 from sensorimotor.estimation import Estimator
 from sensorimotor.maths import propagated_sd
-from sensorimotor.messages import Features
+from sensorimotor.messages import MAX_NAME, MAX_NAMES, MAX_TEXT, Features
 from sensorimotor.scenes import FeatureSet, scene_class
 
 #: Method names the service takes (see :mod:`sensorimotor.estimation.registry`).
@@ -322,13 +322,21 @@ class Fusion:
                 after_seq=tr.last_received,
             )
         tr.informed = True
-        tr.kind = info.get("kind") or info.get("modality")
+        kind = info.get("kind") or info.get("modality")
+        tr.kind = kind if isinstance(kind, str) and len(kind) <= MAX_NAME else None
         cal = info.get("calibration")
         cal = cal.get("id") if isinstance(cal, dict) else cal
-        if isinstance(cal, str):
+        if isinstance(cal, str) and len(cal) <= MAX_TEXT:
             self._calibration(tr, cal)
         names = info.get("features")
-        if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        # bounded as a message's names are: a 10⁵-feature announcement, repeated, grew
+        # estimator/state to 24.5 MB
+        if not (
+            isinstance(names, list)
+            and len(names) <= MAX_NAMES
+            and all(isinstance(n, str) and 0 < len(n) <= MAX_NAME for n in names)
+        ):
+            tr.counts["unknown_features"] += 1
             return
         tr.announced = list(names)
         if set(names) <= set(self.features):

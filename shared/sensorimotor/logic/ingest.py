@@ -11,6 +11,7 @@ from typing import Any
 
 from sensorimotor.keys import NOT_SENSORS, Keys
 from sensorimotor.logic.fusion import Fusion
+from sensorimotor.logic.roster import Roster
 from sensorimotor.logic.simlock import ForeignSim, SimLock
 from sensorimotor.messages import Features, MessageError, decode, parse_request
 
@@ -31,16 +32,26 @@ class Ingest:
     ----------
     stack : str
         The stack whose sim is followed ("": the first heard).
+    sensors : list of str, optional
+        The sensors that are part of the stack (:class:`Roster`; None: any).
     lock : SimLock
         The one sim followed (on Fusion's clock, so that a replay hands over as the live
         estimator did); states and features of another raise :class:`ForeignSim`.
     """
 
-    def __init__(self, fusion: Fusion, keys: Keys, motion: str = "command", stack: str = ""):
+    def __init__(
+        self,
+        fusion: Fusion,
+        keys: Keys,
+        motion: str = "command",
+        stack: str = "",
+        sensors=None,
+    ):
         if motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {motion!r}")
         self.fusion, self.keys, self.motion = fusion, keys, motion
         self.lock = SimLock(clock=fusion.clock, stack=stack)
+        self.roster = Roster(sensors)
 
     def state(self, payload: bytes) -> tuple[list[dict[str, Any]], int]:
         """A ``robot/state``: (what the samples it unblocked did, its seq)."""
@@ -56,20 +67,24 @@ class Ingest:
     def features(self, key, payload: bytes) -> dict[str, Any] | None:
         """A ``sensors/<id>/features`` put on ``key``: what it did (None: it waits for its
         robot state)."""
+        sensor = self.keys.sensor_of(key)
+        if not self.roster.admits(sensor):  # not part of the stack: counted, not decoded
+            return {"sensor": sensor, "status": "stranger"}
         msg = decode("features", payload)
         self.lock.check("features", msg["boot"])
-        sensor = self.keys.sensor_of(key)
         if msg["sensor"] != sensor:
             raise MessageError(f"sensor: {msg['sensor']!r} published on {sensor!r}'s key")
         return self.fusion.on_features(Features.of(msg))
 
     def info(self, sensor: str, payload: bytes) -> None:
-        """A sensor's ``sensors/<id>/info`` reply."""
-        self.fusion.on_info(sensor, parse_request(payload))
+        """A sensor's ``sensors/<id>/info`` reply (a stranger's is ignored)."""
+        if self.roster.admits(sensor):
+            self.fusion.on_info(sensor, parse_request(payload))
 
     def alive(self, name: str, alive: bool) -> bool:
-        """Liveliness of ``alive/<name>``; False for a service that is not a sensor."""
-        if name in NOT_SENSORS:
+        """Liveliness of ``alive/<name>``; False for a service that is not a sensor, or
+        a sensor that is not part of the stack."""
+        if name in NOT_SENSORS or not self.roster.admits(name):
             return False
         self.fusion.on_alive(name, alive)
         return True

@@ -236,9 +236,12 @@ class Servo:
                 "ahead",
                 "unannounced",
                 "conflicts",
+                "unknown_features",
             ),
             0,
         )
+        #: every feature any of the scene's sets has: the only names kept
+        self._known_names = frozenset(n for fs in cls.feature_sets for n in fs.names)
         self.stale_periods = check.count("stale_periods", stale_periods)
         self.announced_only = bool(announced_only)
         self.alive: set[str] = set()  # sensors holding a liveliness token
@@ -515,9 +518,10 @@ class Servo:
 
     # --------------------------------------------------------------- inputs
     def on_features(self, fs: Features) -> None:
-        """The latest value of each feature a sensor measured (every name is kept: the
-        Jacobian may later be of another of the scene's feature sets), from its one
-        source (module notes).  ValueError for a sample ahead of every robot state."""
+        """The latest value of each feature a sensor measured (every name of the scene's
+        feature sets is kept: the Jacobian may later be of another of them; others are
+        counted, not kept), from its one source (module notes).  ValueError for a sample
+        ahead of every robot state."""
         now = self.clock()
         if self.announced_only and fs.sensor not in self.alive:
             self.counts["unannounced"] += 1
@@ -528,6 +532,11 @@ class Servo:
                 f"state_seq: {fs.state_seq} is ahead of the newest robot state {self.state_seq}"
             )
         for k, name in enumerate(fs.names):
+            if name not in self._known_names:
+                # not a feature of any of the scene's sets: never servoed, so not kept
+                # (200 000 new names a message once grew the controller by 450 MB)
+                self.counts["unknown_features"] += 1
+                continue
             held = self.latest.get(name)
             if held is not None and held.sensor != fs.sensor and not self._gone(held, now):
                 self._rivals.setdefault(name, {})[fs.sensor] = now

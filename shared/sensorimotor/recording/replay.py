@@ -184,7 +184,12 @@ def replay_method(
     now = [0.0]
     fusion = _fusion(live, method, params, lambda: now[0])
     keys = Keys(live.robot)
-    ingest = Ingest(fusion, keys, live.settings.get("motion", "command"))
+    ingest = Ingest(
+        fusion,
+        keys,
+        live.settings.get("motion", "command"),
+        sensors=live.settings.get("sensors"),  # (none recorded: any sensor)
+    )
     res = Result(method)
     mine: dict[tuple[int, float], np.ndarray] = {}  # (updates, t) → Â, replayed
     published: list[tuple[tuple[int, float], np.ndarray]] = []  # ... as the live one had it

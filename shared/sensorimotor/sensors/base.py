@@ -352,34 +352,48 @@ def _pose(request: dict[str, Any], pos0: np.ndarray, quat0: np.ndarray):
     orbit: the camera keeps looking at what sits there)."""
     pos, quat = pos0.copy(), quat0.copy()
     if "pos" in request:
-        pos = _vec("pos", request["pos"], 3)
+        pos = _vec("pos", request["pos"], 3, REACH)
     if "quat" in request:
-        q = _vec("quat", request["quat"], 4)
+        q = _vec("quat", request["quat"], 4, 1e6)
         if np.linalg.norm(q) < 1e-9:
             raise ValueError("quat: expected a non-zero quaternion (w, x, y, z)")
         quat = q / np.linalg.norm(q)
     if "shift" in request:
-        pos = pos + _vec("shift", request["shift"], 3)
+        pos = pos + _vec("shift", request["shift"], 3, REACH)
     if "rotate" in request:
-        Q = rotmat(_vec("rotate", request["rotate"], 3))
+        Q = rotmat(_vec("rotate", request["rotate"], 3, 2 * np.pi))
         if "about" in request:
-            c = _vec("about", request["about"], 3)
+            c = _vec("about", request["about"], 3, REACH)
             pos = c + Q @ (pos - c)
         R = Q @ quat2mat(quat)
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, R.ravel())
     elif "about" in request:
         raise ValueError("about: only meaningful with rotate")
+    if not (np.isfinite(pos).all() and np.linalg.norm(pos) <= REACH):
+        raise ValueError(
+            f"pos: the sensor would be {np.linalg.norm(pos):.3g} m out, past {REACH:g}"
+        )
     return pos, quat
 
 
-def _vec(name: str, value, size: int) -> np.ndarray:
+#: How far (m) from the scene's origin a sensor may be placed, and a shift or a centre
+#: of rotation reach; a rotation turns at most once (2π): a rotate of 1e308 once left the
+#: camera's pose NaN, and the camera blind.
+REACH = 10.0
+
+
+def _vec(name: str, value, size: int, bound: float) -> np.ndarray:
     try:
         v = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from exc
+        raise ValueError(f"{name}: expected {size} numbers, got {str(value)[:80]!r}") from exc
     if v.shape != (size,) or not np.isfinite(v).all():
-        raise ValueError(f"{name}: expected {size} finite numbers, got {value!r}")
+        raise ValueError(f"{name}: expected {size} finite numbers, got {str(value)[:80]!r}")
+    if np.linalg.norm(v) > bound:
+        raise ValueError(
+            f"{name}: expected a length of at most {bound:g}, got {np.linalg.norm(v):g}"
+        )
     return v
 
 

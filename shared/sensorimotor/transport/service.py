@@ -46,6 +46,7 @@ class Endpoints:
         self.session = session
         self.queue: queue.Queue = queue.Queue(maxsize=maxsize)
         self.overruns = 0
+        self.oversized = 0  # requests over MAX_REQUEST, dropped unanswered
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
 
@@ -76,8 +77,23 @@ class Endpoints:
     def subscribe(self, key: str, tag: str, into=None, stamped: bool = False) -> None:
         self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into, stamped)))
 
+    #: The largest request a queryable takes: larger ones are dropped in the callback
+    #: (a length check, no work), before they can queue (200 queued 3 MB sim/jacobian
+    #: queries took the sim from 87 to 466 MB, and the lockstep loop to 2.6 steps/s).
+    MAX_REQUEST = 64 << 10
+
     def queryable(self, key: str, tag: str, into=None) -> None:
-        self._declared.append(self.session.declare_queryable(key, self._sink(tag, into)))
+        sink = self._sink(tag, into)
+
+        def bounded(query) -> None:
+            payload = query.payload
+            if payload is not None and len(payload) > self.MAX_REQUEST:
+                self.oversized += 1
+                query.drop()  # the querier's get ends with no reply
+                return
+            sink(query)
+
+        self._declared.append(self.session.declare_queryable(key, bounded))
 
     def liveliness(self, key: str, tag: str, history: bool = True, stamped: bool = False) -> None:
         """Liveliness changes under ``key`` (a wildcard): samples whose kind is PUT (alive)
@@ -141,6 +157,11 @@ def request_of(query) -> dict[str, Any]:
 _REFUSALS: dict[str, RateLimitedLog] = {}
 
 
+#: Queryables (by their key's last part) that answer only a query of their own key: the
+#: ones that change something.
+EXACT_ONLY = frozenset({"control", "target"})
+
+
 def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -> bool:
     """Reply to ``query`` on ``key`` with ``handler()``, in the format it asked for; a
     ValueError (MessageError included) becomes an error reply that says what was wrong.
@@ -154,6 +175,13 @@ def answer(query, key: str, handler: Callable[[], dict[str, Any]], logger=log) -
     size = 0 if query.payload is None else len(query.payload.to_bytes())
     try:
         try:
+            if str(query.key_expr) != key and key.rsplit("/", 1)[-1] in EXACT_ONLY:
+                # one wildcard query `*/control {"op": "reset"}` reset the sim and the
+                # estimator at once: a control request names its service
+                raise ValueError(
+                    f"key: a {key.rsplit('/', 1)[-1]} request goes to {key} itself, not "
+                    f"through the wildcard {query.key_expr}"
+                )
             body = handler()
         except INPUT_ERRORS as exc:
             # what was wrong, short (a 1 MB request must not come back, or be logged, whole)
