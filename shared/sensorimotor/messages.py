@@ -209,6 +209,11 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         "calibration": _text(MAX_TEXT),  # changes when its calibration is announced changed
         "state_seq": _int,
         "boot": _optional(_boot),  # the sim whose world state it measured
+        # what the sensor declares of its timing: measurements per sim second (absent or
+        # 0: every world state) and its added latency, s (consumers judge its freshness
+        # in its own periods)
+        "rate": _optional(_float),
+        "latency": _optional(_float),
     },
     # estimator → controller
     "jacobian": {
@@ -351,6 +356,9 @@ class Features:
     modality : str or None
     boot : str or None
         The boot id of the sim whose world state was measured (None: not said).
+    rate, latency : float or None
+        The sensor's declared rate (per sim second; 0: every world state) and added
+        latency (s); None: not said.
     """
 
     sensor: str
@@ -363,6 +371,8 @@ class Features:
     reason: str | None = None
     modality: str | None = None
     boot: str | None = None
+    rate: float | None = None
+    latency: float | None = None
 
     @classmethod
     def of(cls, msg: Message) -> Features:
@@ -381,6 +391,8 @@ class Features:
             reason=f["reason"],
             modality=f["modality"],
             boot=f["boot"],
+            rate=f["rate"],
+            latency=f["latency"],
         )
 
     def fields(self) -> dict[str, Any]:
@@ -395,6 +407,8 @@ class Features:
             "calibration": self.calibration,
             "state_seq": self.state_seq,
             **({} if self.boot is None else {"boot": self.boot}),
+            **({} if self.rate is None else {"rate": self.rate}),
+            **({} if self.latency is None else {"latency": self.latency}),
         }
 
 

@@ -3,6 +3,7 @@ sensors with their own rates and latencies, messages out of order, swaps, switch
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -357,6 +358,27 @@ def _period(s, k, sensor="cam", jacobian=True):
         s.on_features(reading(sensor, 0.05 * k, k, NAMES, np.array([-4.0, -0.2])))
     if jacobian:
         s.on_jacobian(NAMES, TASK, A_TRUE, t=0.05 * k)
+
+
+def test_a_sensor_is_stale_after_its_own_periods_and_declared_latency():
+    """A 10 Hz sensor at a 20 Hz control rate (its own period is 2 states), 0.1 s late:
+    stale 3 × 2 + 2 = 8 states after the state it measured, not 3 (between two samples
+    it lags up to 1 + 2 states: the fixed three flapped it)."""
+    s, _ = servo(stale_periods=3)
+    for k in range(1, 4):
+        s.on_state(np.zeros(4), seq=k, t=0.05 * k)
+    s.on_jacobian(NAMES, TASK, A_TRUE, t=0.15)
+    slow = reading("slow", 0.05, 1, NAMES, np.array([-4.0, -0.2]))
+    s.on_features(dataclasses.replace(slow, rate=10.0, latency=0.1))
+    for k in range(4, 9):  # states 4..8: lag 3..7, fresh by its own clock
+        s.on_state(np.zeros(4), seq=k, t=0.05 * k)
+        s.on_jacobian(NAMES, TASK, A_TRUE, t=0.05 * k)
+        assert s.action()[1] == "converging", k
+    s.on_state(np.zeros(4), seq=9, t=0.45)
+    s.on_jacobian(NAMES, TASK, A_TRUE, t=0.45)
+    assert s.action()[1] == "stale" and "features stale" in s.reason
+    # a sensor that measures every state and declares no latency: 3 states, as before
+    assert s.stale_bound(dataclasses.replace(s.latest["kappa"], rate=0.0, latency=0.0)) == 3
 
 
 def test_inputs_go_stale_after_stale_periods_robot_states_whatever_the_wall_clock():

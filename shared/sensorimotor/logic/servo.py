@@ -134,6 +134,8 @@ class Latest:
     sensor: str
     reason: str | None = None
     sigma: float = 0.0  # the sensor's declared σ of it
+    rate: float = 0.0  # its declared rate, per sim second (0: every robot state)
+    latency: float = 0.0  # its declared latency, s
 
 
 class Servo:
@@ -547,7 +549,15 @@ class Servo:
             v = None if fs.y is None else float(fs.y[k])
             sigma = float(fs.sigma[k]) if k < len(fs.sigma) else 0.0
             self.latest[name] = Latest(
-                v, now, float(fs.t), int(fs.state_seq), fs.sensor, fs.reason, sigma
+                v,
+                now,
+                float(fs.t),
+                int(fs.state_seq),
+                fs.sensor,
+                fs.reason,
+                sigma,
+                float(fs.rate or 0.0),
+                float(fs.latency or 0.0),
             )
 
     def conflicts(self, now: float | None = None) -> dict[str, list[str]]:
@@ -575,8 +585,19 @@ class Servo:
         return (
             self.stale_periods > 0
             and self.state_seq is not None
-            and self.state_seq - lt.state_seq >= self.stale_periods
+            and self.state_seq - lt.state_seq >= self.stale_bound(lt)
         )
+
+    def stale_bound(self, lt: Latest) -> int:
+        """Robot states after the one measured at which a feature is stale: its
+        sensor's own ``stale_periods`` periods, plus its declared latency, in control
+        periods (a sensor at every state: ``stale_periods``).  A 10 Hz sensor at a 20 Hz
+        control rate lags 1 to 2 states between its samples: three states flapped it."""
+        if self.period is None or self.period <= 0:
+            return self.stale_periods
+        own = 1 if lt.rate <= 0 else max(1, round(1.0 / (lt.rate * self.period)))
+        late = math.ceil(lt.latency / self.period - 1e-9) if lt.latency > 0 else 0
+        return self.stale_periods * own + late
 
     def _jacobian_stale(self, now: float) -> bool:
         if now - self.A_wall > self.stale_after:

@@ -260,6 +260,8 @@ class Sensor:
             calibration=self.calibration_id,
             reason=reading.reason,
             modality=self.modality,
+            rate=float(self.spec.rate),
+            latency=float(self.spec.latency),
         )
 
     def _noise(self) -> np.ndarray:
