@@ -1,5 +1,7 @@
-# The compute host over TLS: its router dials the robot host's as the "router" identity
-# (certificate and password), and its own services log in to it as themselves.
+# The compute host over TLS: its router dials the robot host's as the "link" identity
+# (its own certificate and password: the robot host's router knows it by both, and the
+# router certificate, which stays on the robot host, gets nothing from its own router),
+# and its own services log in to it as themselves.
 #
 #   ROBOT_ROUTER=tls/robot-host:7447 docker compose -f deploy/multi-host/compute.yml \
 #       -f deploy/multi-host/compute.secure.yml up -d
@@ -13,8 +15,8 @@ services:
   router:
     command: ["python", "-m", "services.router.main", "--listen", "tls/0.0.0.0:7447",
               "--connect", "${ROBOT_ROUTER:?set ROBOT_ROUTER=tls/<robot host>:<port>}",
-              "--zenoh-config", "/run/secrets/router.json5"]
-    secrets: [ca.pem, router.pem, router.key, router.json5, users.txt,
+              "--zenoh-config", "/run/secrets/link.json5"]
+    secrets: [ca.pem, link.pem, link.key, link.json5, users.txt,
               observer.pem, observer.key, observer.json5]
     healthcheck:
       test: ["CMD", "env", "SENSORIMOTOR_BUS_CONNECT=[\"tls/localhost:7447\"]",
@@ -30,9 +32,9 @@ services:
 secrets:
   ca.pem: {file: "${SECRETS:-../secure/secrets}/ca.pem"}
   users.txt: {file: "${SECRETS:-../secure/secrets}/users.txt"}
-  router.json5: {file: "${SECRETS:-../secure/secrets}/docker/router.json5"}
-  router.pem: {file: "${SECRETS:-../secure/secrets}/router.pem"}
-  router.key: {file: "${SECRETS:-../secure/secrets}/router.key"}
+  link.json5: {file: "${SECRETS:-../secure/secrets}/docker/link.json5"}
+  link.pem: {file: "${SECRETS:-../secure/secrets}/link.pem"}
+  link.key: {file: "${SECRETS:-../secure/secrets}/link.key"}
   estimator.json5: {file: "${SECRETS:-../secure/secrets}/docker/estimator.json5"}
   estimator.pem: {file: "${SECRETS:-../secure/secrets}/estimator.pem"}
   estimator.key: {file: "${SECRETS:-../secure/secrets}/estimator.key"}

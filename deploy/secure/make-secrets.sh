@@ -7,9 +7,11 @@
 #
 # OUT defaults to deploy/secure/secrets (git-ignored).  It writes there:
 #   ca.pem, ca.key                 the CA (keep ca.key off the robot)
-#   <identity>.pem, <identity>.key one per identity: router sim camera tracker force
+#   <identity>.pem, <identity>.key one per identity: router link sim camera tracker force
 #                                  ultrasound estimator controller recorder viz operator observer
 #   users.txt, router.json5        the router's dictionary and configuration
+#   link.json5                     a router that dials another host's (multi-host: the
+#                                  compute host's), as the identity "link"
 #   <identity>.json5               each client's configuration (its password inside)
 #   docker/*.json5                 the same, naming the files under /run/secrets
 # --host adds a name the router is reached by to its certificate (a multi-host deploy:
@@ -43,7 +45,7 @@ openssl req -x509 -newkey rsa:3072 -sha256 -nodes -days "$days" \
   -keyout ca.key -out ca.pem -subj "/CN=sensorimotor CA" 2>/dev/null
 for id in $identities; do
   san="DNS:$id"
-  if [ "$id" = router ]; then
+  if [ "$id" = router ] || [ "$id" = link ]; then  # (both serve their host's clients)
     san="IP:127.0.0.1"
     for h in "${hosts[@]}"; do
       if [[ "$h" =~ ^[0-9.]+$ ]]; then san="$san,IP:$h"; else san="$san,DNS:$h"; fi

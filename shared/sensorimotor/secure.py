@@ -22,15 +22,24 @@ controller     put robot/command; serve controller/target, state, control
 operator       query every */control queryable and controller/target (a query with a
                payload sets y*); put controller/target; serve up/state
 observer       nothing more
-router         everything: another host's router, which checks its own clients
+link           everything: the router of another host that dials this one (the compute
+               host's), logged in with its certificate and password, which checks its
+               own clients
+router         no subject of its own router: its certificate serves its listening;
+               everything, in the dialling router's configuration (link.json5) only
 =============  ===========================================================================
 
 Only the controller may put ``robot/command``; a sensor may put only its own features;
 only the operator may query the control queryables (a refused query ends at once with no
 reply: the router drops it and finalises the query); liveliness tokens are checked too,
 so nobody can forge ``alive/<service>``.  An identity is a user name *and* the common
-name of its certificate, both required; a linked router, its certificate alone (the
-side that dials is never told the other's user name).
+name of its certificate, both required.  One exception, where Zenoh leaves no choice:
+the side that dials is never told the other's user name (a password goes one way), so
+the dialling router (``link.json5``) knows the router it dialled by its certificate
+alone.  Only that configuration has a subject by certificate alone, and only for the
+``router`` certificate, which lives on the host dialled: the router's certificate with
+any password gets nothing from its own router (it once got every right, from
+``sim/control`` to a forged ``alive/estimatorX``).
 
 This module is pure (no zenoh import): the files are plain JSON, which JSON5 reads.
 """
@@ -50,6 +59,7 @@ SENSORS = ("camera", "tracker", "force", "ultrasound")
 #: Every identity that gets a certificate and a password.
 IDENTITIES = (
     "router",
+    "link",
     "sim",
     *SENSORS,
     "estimator",
@@ -118,16 +128,18 @@ def _rights(identity: str) -> dict[str, list[str]]:
             "query": list(CONTROL_QUERYABLES),
             "declare_queryable": ["up/state"],
         }
-    if identity == "router":  # a linked router forwards its own clients' traffic
+    if identity in ("router", "link"):  # a linked router forwards its clients' traffic
         return {message: ["**"] for message in _ALL}
     if identity == "observer":
         return {}
     raise ValueError(f"identity: expected one of {', '.join(IDENTITIES)}, got {identity!r}")
 
 
-def access_control(robot: str = "*") -> dict:
+def access_control(robot: str = "*", dials: bool = False) -> dict:
     """The router's ``access_control`` block for keys ``sensorimotor/<robot>/...``
-    (``*``: any robot)."""
+    (``*``: any robot).  ``dials``: the configuration of a router that dials another
+    (link.json5), which knows the router it dialled by its certificate alone; a router
+    that only listens (router.json5) knows every peer by user name and certificate."""
     prefix = f"sensorimotor/{robot}"
     everything = [f"{prefix}/**"]
     rules = [
@@ -145,8 +157,10 @@ def access_control(robot: str = "*") -> dict:
     subjects, policies = [], []
     for identity in IDENTITIES:
         if identity == "router":
-            # A linked router: on the side that dialled, the other's user name is never
-            # told (a password goes one way), its certificate is (TLS goes both ways).
+            if not dials:
+                continue  # nobody logs in to a router as a router
+            # The router dialled: on the side that dialled, its user name is never told
+            # (a password goes one way), its certificate is (TLS goes both ways).
             subjects.append({"id": identity, "cert_common_names": [identity]})
         else:
             subjects.append(
@@ -184,24 +198,25 @@ def _tls(prefix: str, identity: str, sides=("connect",)) -> dict:
     return out
 
 
-def router_config(prefix: str, password: str, robot: str = "*") -> dict:
-    """The router's Zenoh configuration: TLS with client certificates required, the
+def router_config(prefix: str, password: str, robot: str = "*", identity: str = "router") -> dict:
+    """A router's Zenoh configuration: TLS with client certificates required, the
     ``users.txt`` dictionary, and :func:`access_control`.  Its listen endpoint is set by
-    the router's own settings (``--listen tls/0.0.0.0:7447``); its certificate and
-    password also serve a link to another host's router (``--connect``)."""
+    the router's own settings (``--listen tls/0.0.0.0:7447``).  ``identity``: ``router``
+    (router.json5: it listens), or ``link`` (link.json5: a router that also dials
+    another host's, ``--connect``, with this certificate and password)."""
     return {
         "mode": "router",
         "transport": {
-            "link": {"tls": _tls(prefix, "router", ("listen", "connect"))},
+            "link": {"tls": _tls(prefix, identity, ("listen", "connect"))},
             "auth": {
                 "usrpwd": {
-                    "user": "router",
+                    "user": identity,
                     "password": password,
                     "dictionary_file": f"{prefix}/users.txt",
                 }
             },
         },
-        "access_control": access_control(robot),
+        "access_control": access_control(robot, dials=identity == "link"),
     }
 
 
@@ -224,9 +239,10 @@ def write(out: Path, prefix: str | None = None, robot: str = "*") -> list[Path]:
     prefix = str(out.resolve()) if prefix is None else prefix.rstrip("/")
     passwords = {i: secrets.token_urlsafe(24) for i in IDENTITIES}
     files = {"users.txt": "".join(f"{i}:{passwords[i]}\n" for i in IDENTITIES)}
-    files["router.json5"] = json.dumps(router_config(prefix, passwords["router"], robot), indent=2)
+    for i in ("router", "link"):
+        files[f"{i}.json5"] = json.dumps(router_config(prefix, passwords[i], robot, i), indent=2)
     for i in IDENTITIES:
-        if i != "router":
+        if i not in ("router", "link"):
             files[f"{i}.json5"] = json.dumps(client_config(prefix, i, passwords[i]), indent=2)
     written = []
     for name, text in files.items():

@@ -46,7 +46,9 @@ def _router_pid(up: subprocess.Popen) -> int:
     raise AssertionError("no router under up")
 
 
-def _states(endpoint: str, seconds: float, conf=None) -> list[tuple[str | None, int]]:
+def _states(
+    endpoint: str, seconds: float, conf=None, robot: str = ROBOT
+) -> list[tuple[str | None, int]]:
     """(boot, seq) of every robot state the router at ``endpoint`` carries for ``seconds``."""
     got: list[tuple[str | None, int]] = []
 
@@ -55,7 +57,7 @@ def _states(endpoint: str, seconds: float, conf=None) -> list[tuple[str | None, 
         got.append((m["boot"], m.seq))
 
     with zenoh.open(conf or client_config(endpoint)) as s:
-        sub = s.declare_subscriber(f"sensorimotor/{ROBOT}/robot/state", on)
+        sub = s.declare_subscriber(f"sensorimotor/{robot}/robot/state", on)
         time.sleep(seconds)
         sub.undeclare()
     return list(got)
@@ -78,12 +80,12 @@ def _session(endpoint: str, conf=None, timeout: float = 30.0) -> zenoh.Session:
             time.sleep(0.2)
 
 
-def _converged(endpoint: str, timeout: float, conf=None) -> dict:
+def _converged(endpoint: str, timeout: float, conf=None, robot: str = ROBOT) -> dict:
     deadline = time.monotonic() + timeout
     state: dict = {}
     with _session(endpoint, conf) as s:
         while time.monotonic() < deadline:
-            for r in s.get(f"sensorimotor/{ROBOT}/controller/state?format=json", timeout=2.0):
+            for r in s.get(f"sensorimotor/{robot}/controller/state?format=json", timeout=2.0):
                 if r.ok is not None:
                     state = json.loads(r.ok.payload.to_bytes())
             if state.get("status") == "converged":
@@ -92,10 +94,10 @@ def _converged(endpoint: str, timeout: float, conf=None) -> dict:
     raise AssertionError(f"not converged in {timeout} s: {state}")
 
 
-def _up(port: int, tmp_path, name: str) -> subprocess.Popen:
+def _up(port: int, tmp_path, name: str, robot: str = ROBOT) -> subprocess.Popen:
     return subprocess.Popen(
         [
-            *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", ROBOT, "--lockstep"),
+            *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", robot, "--lockstep"),
             *("--scene", "planar", "--router", f"tcp/127.0.0.1:{port}"),
             *("--state-dir", str(tmp_path / name)),
         ],

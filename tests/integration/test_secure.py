@@ -159,6 +159,32 @@ def test_nobody_can_forge_a_liveliness_token(stack):
         token.undeclare()
 
 
+def test_the_routers_certificate_with_any_password_gets_nothing(stack, secrets):
+    """The router's certificate and the observer's password once matched the router's
+    subject, by its certificate alone, and got every right (sim/control, a forged
+    alive/estimatorX).  A listening router has no subject by certificate alone now."""
+    conf = client_config(stack.endpoint, secrets / "observer.json5")
+    for side, ext in (("certificate", "pem"), ("private_key", "key")):
+        conf.insert_json5(
+            f"transport/link/tls/connect_{side}", json.dumps(str(secrets / f"router.{ext}"))
+        )
+    bad = encode("command", t=0.0, seq=1, source="evil", u=np.zeros(2))
+    bad = msgpack.packb({**msgpack.unpackb(bad), "u": [float("nan"), 0.0]})
+    before = _rejected(stack)
+    with zenoh.open(conf) as s:
+        t0 = time.monotonic()
+        assert list(s.get(stack.key("sim/control"), payload=b'{"op": "reset"}', timeout=5.0)) == []
+        assert time.monotonic() - t0 < 1.0  # refused by the router, not timed out
+        token = s.liveliness().declare_token(stack.key("alive/estimatorX"))
+        for _ in range(5):
+            s.put(stack.key("robot/command"), bad)
+        time.sleep(0.8)
+        replies = stack.client.liveliness().get(stack.key("alive/*"), timeout=2.0)
+        assert "estimatorX" not in {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok}
+        token.undeclare()
+    assert _rejected(stack) == before
+
+
 def test_the_cli_logs_in_with_its_zenoh_config_and_the_loop_converges(stack, secrets):
     from tests.integration.conftest import converged
 

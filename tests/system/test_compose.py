@@ -201,6 +201,49 @@ def test_relocating_the_camera_from_the_host_re_converges(stack):
     assert any(e["event"] == "recalibrated" for e in estimator(stack)["events"])
 
 
+def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, capsys):
+    """`sensorimotor up` of the same robot id on another port, beside the compose stack:
+    no socket between the routers, each router carries its own sim's states only, both
+    converge.  (A compose stack once took the other's camera: ∂κ/∂px came out at +84
+    against a truth of −253, and the loop diverged into a workspace bound.)"""
+    from tests.integration.sockets import dialled
+    from tests.integration.test_isolation import (
+        _converged,
+        _out_of_order,
+        _router_pid,
+        _states,
+        _stop,
+        _up,
+    )
+
+    port = free_port()
+    plain = _up(port, tmp_path, "plain", robot="robot")
+    try:
+        _converged(f"tcp/127.0.0.1:{port}", 90, robot="robot")
+        converged(stack)
+        ends = {"compose": stack.bus.endpoint, "plain": f"tcp/127.0.0.1:{port}"}
+        states = {k: _states(e, 3.0, robot="robot") for k, e in ends.items()}
+        router = stack.container("router").attrs["State"]["Pid"]
+        outbound = {
+            "compose": dialled(router, {7447}),
+            "plain": dialled(_router_pid(plain), {port}),
+        }
+        boots = {k: {b for b, _ in v} for k, v in states.items()}
+        with capsys.disabled():
+            for k in ends:
+                print(
+                    f"\n[plain+compose] {k} router: {len(states[k])} states in 3 s from "
+                    f"{len(boots[k])} sim(s), {_out_of_order(states[k])} out of order, "
+                    f"{len(outbound[k])} sockets it dialled"
+                )
+        assert outbound == {"compose": [], "plain": []}
+        assert all(len(b) == 1 for b in boots.values()) and boots["compose"] != boots["plain"]
+        assert [_out_of_order(v) for v in states.values()] == [0, 0]
+        assert estimator(stack)["sim"]["refused"] == {}
+    finally:
+        _stop(plain)
+
+
 def test_camera_to_tracker_swap_re_converges(stack):
     stack.run("stop", "camera")
     stack.up("tracker", profile="alt")

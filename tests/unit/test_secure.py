@@ -33,16 +33,25 @@ K = "sensorimotor/robot/"
 
 
 def test_the_default_is_deny_and_every_identity_needs_its_name_and_its_certificate():
+    """A listening router knows every peer by both; it has no subject for the router
+    certificate, which with any password once got every right."""
     assert ACL["enabled"] and ACL["default_permission"] == "deny"
     for s in ACL["subjects"]:
-        assert s["cert_common_names"] == [s["id"]]
-        assert s.get("usernames") == (None if s["id"] == "router" else [s["id"]])
-    assert {s["id"] for s in ACL["subjects"]} == set(IDENTITIES)
+        assert s["cert_common_names"] == [s["id"]] and s["usernames"] == [s["id"]]
+    assert {s["id"] for s in ACL["subjects"]} == set(IDENTITIES) - {"router"}
+
+
+def test_only_a_dialling_router_knows_the_router_it_dialled_by_its_certificate_alone():
+    dials = access_control("robot", dials=True)
+    alone = [s for s in dials["subjects"] if "usernames" not in s]
+    assert alone == [{"id": "router", "cert_common_names": ["router"]}]
+    assert allowed(dials, "router", "put", K + "robot/command")
+    assert not any("usernames" not in s for s in ACL["subjects"])
 
 
 def test_only_the_controller_and_a_linked_router_may_command_the_robot():
     may = {i for i in IDENTITIES if allowed(ACL, i, "put", K + "robot/command")}
-    assert may == {"controller", "router"}
+    assert may == {"controller", "link"}
 
 
 def test_a_sensor_may_put_only_its_own_features_and_hold_only_its_own_token():
@@ -60,8 +69,8 @@ def test_only_the_operator_may_ask_the_control_queryables_and_everyone_may_read(
     for q in CONTROL_QUERYABLES:
         key = K + q.replace("*", "camera")
         may = {i for i in IDENTITIES if allowed(ACL, i, "query", key)}
-        assert may == {"operator", "router"}, q
-    for i in IDENTITIES:
+        assert may == {"operator", "link"}, q
+    for i in set(IDENTITIES) - {"router"}:
         assert allowed(ACL, i, "query", K + "controller/state")
         assert allowed(ACL, i, "declare_subscriber", K + "robot/state")
     assert not allowed(ACL, "observer", "put", K + "controller/target")

@@ -1,0 +1,37 @@
+"""A persisted file on trial (sensorimotor.probation)."""
+
+from sensorimotor.probation import Probation, move_aside
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_a_restore_that_ends_its_trial_is_trusted_and_one_that_does_not_is_seen(tmp_path):
+    f = tmp_path / "estimator.msgpack"
+    f.write_bytes(b"x")
+    clock = Clock()
+    trial = Probation(f, clock=clock)
+    assert not trial.failed_before()
+    trial.begin()
+    assert (tmp_path / "estimator.msgpack.loading").exists()
+    # the process dies here: the next start sees it
+    assert Probation(f).failed_before()
+    clock.t = Probation.TRIAL - 0.1
+    trial.tick()
+    assert trial.failed_before()
+    clock.t = Probation.TRIAL
+    trial.tick()
+    assert not trial.failed_before() and not Probation(f).failed_before()
+
+
+def test_moved_aside_is_kept_under_a_new_name(tmp_path):
+    f = tmp_path / "s.msgpack"
+    f.write_bytes(b"learnt")
+    aside = move_aside(f)
+    assert not f.exists() and open(aside, "rb").read() == b"learnt"
+    assert move_aside(tmp_path / "missing") is None
