@@ -426,28 +426,34 @@ class ControllerService:
             log.info("status %s%s", status, f": {self.servo.reason}" if self.servo.reason else "")
             self._last_status = status
 
-    def run(self, stop) -> None:
+    def handle(self, tag: str, item) -> None:
+        """One queued input."""
         k = self.keys
+        if tag == "features":
+            self.on_features(item)
+        elif tag == "jacobian":
+            self.on_jacobian(item)
+        elif tag == "state":
+            self.on_state(item)
+        elif tag == "target":
+            self.on_target_put(item)
+        elif tag == "alive":
+            self.on_alive(item)
+        elif tag == "target?":
+            answer(item, k.controller_target, lambda q=item: self.target_query(q), log)
+        elif tag == "state?":
+            answer(item, k.controller_state, self.report, log)
+        elif tag == "control?":
+            answer(item, k.controller_control, lambda q=item: self.control(request_of(q)), log)
+
+    def run(self, stop) -> None:
         while not stop.is_set():
             for tag, item in self.ep.drain(timeout=0.01):
-                if tag == "features":
-                    self.on_features(item)
-                elif tag == "jacobian":
-                    self.on_jacobian(item)
-                elif tag == "state":
-                    self.on_state(item)
-                elif tag == "target":
-                    self.on_target_put(item)
-                elif tag == "alive":
-                    self.on_alive(item)
-                elif tag == "target?":
-                    answer(item, k.controller_target, lambda q=item: self.target_query(q), log)
-                elif tag == "state?":
-                    answer(item, k.controller_state, self.report, log)
-                elif tag == "control?":
-                    answer(
-                        item, k.controller_control, lambda q=item: self.control(request_of(q)), log
-                    )
+                try:
+                    self.handle(tag, item)
+                except Exception as exc:  # every input inside the error boundary
+                    self.servo.counts["errors"] += 1
+                    self._bad.warning("%s: %s: %.200s", tag, type(exc).__name__, exc)
                 self.maybe_act()
             self.maybe_act()
             self._save_targets()

@@ -121,21 +121,29 @@ class SensorService:
             self._pub.put(payload)
         return max(0.0, self._pending[0][0] - now) if self._pending else 0.05
 
+    def handle(self, tag: str, item) -> None:
+        """One queued input."""
+        if tag == "world":
+            self.on_world(item)
+        elif tag == "info":
+            answer(item, self.keys.sensor_info(self.id), self.info, self.log)
+        elif tag == "control":
+            answer(
+                item,
+                self.keys.sensor_control(self.id),
+                lambda q=item: self._control(q),
+                self.log,
+            )
+
     def run(self, stop) -> None:
         wait = 0.05
         while not stop.is_set():
             for tag, item in self.ep.drain(timeout=min(wait, 0.05)):
-                if tag == "world":
-                    self.on_world(item)
-                elif tag == "info":
-                    answer(item, self.keys.sensor_info(self.id), self.info, self.log)
-                elif tag == "control":
-                    answer(
-                        item,
-                        self.keys.sensor_control(self.id),
-                        lambda q=item: self._control(q),
-                        self.log,
-                    )
+                try:
+                    self.handle(tag, item)
+                except Exception as exc:  # every input inside the error boundary
+                    self.rejected += 1
+                    self._reject_log.warning("%s: %s: %.200s", tag, type(exc).__name__, exc)
                 wait = self.flush()
             wait = self.flush()
 

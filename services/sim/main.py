@@ -208,9 +208,10 @@ class Sim:
             if u.shape != (self.scene.n,):
                 raise MessageError(f"u: expected shape ({self.scene.n},), got {u.shape}")
             report = self.scene.command(u)
-        except INPUT_ERRORS as exc:
+        except Exception as exc:  # a bad command, or a fault of the interface's: it holds
             self.rejected += 1
-            self._reject_log.warning("rejected command #%d: %.200s", self.rejected, exc)
+            what = exc if isinstance(exc, INPUT_ERRORS) else f"{type(exc).__name__}: {exc}"
+            self._reject_log.warning("rejected command #%d: %.200s", self.rejected, what)
             return False
         self.last_clipped = report.clipped
         if any(report.clipped.values()):

@@ -596,7 +596,8 @@ def check_settings(arguments: dict[str, list[str]]) -> list[str]:
 
                     sensor_parse(name, args)
         except SystemExit:  # argparse's own error
-            problems.append(f"{name}: {err.getvalue().strip().splitlines()[-1]}")
+            said = err.getvalue().strip().splitlines() or [f"bad arguments {args}"]
+            problems.append(f"{name}: {said[-1]}")
         except (ValueError, ImportError) as exc:
             problems.append(f"{name}: {exc}")
     return problems

@@ -118,3 +118,14 @@ def test_the_wheel_carries_the_services_and_every_scenes_model(tmp_path):
         assert f"services/{svc}/main.py" in names, svc
     for cls in SCENES.values():
         assert f"sensorimotor/scenes/{cls.xml}" in names, cls.xml
+
+
+def test_no_secret_goes_into_a_build_context():
+    """make-secrets.sh writes keys and passwords into deploy/secure/secrets by default;
+    every image is built from the checkout, so .dockerignore must keep them out."""
+    ignored = {
+        line.strip()
+        for line in (ROOT / ".dockerignore").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+    assert {"deploy/secure/secrets", "**/*.key", "**/*.pem", "**/users.txt"} <= ignored
