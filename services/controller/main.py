@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -49,6 +48,7 @@ from sensorimotor.messages import (
     encode,
     parse_request,
 )
+from sensorimotor.probation import Probation, move_aside
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -297,20 +297,28 @@ class ControllerService:
                 self._reject("state", exc)
 
     def _load_targets(self) -> None:
-        """The targets kept in ``state_file`` by an earlier run, if any."""
+        """The targets kept in ``state_file`` by an earlier run, if any (on trial: one
+        that a start did not survive is moved aside at the next, see
+        sensorimotor.probation)."""
         path = self.settings.state_file
+        self.trial = Probation(path) if path else None
         if not path or not Path(path).exists():
             return
+        if self.trial.failed_before():
+            self.trial.passed()
+            aside = move_aside(path)
+            log.warning(
+                "state file %s: the last start with it did not survive; moved to %s", path, aside
+            )
+            return
         try:
+            self.trial.begin()
             kept = load_state(path, max_bytes=1 << 20)
             self.servo.restore_targets(kept.get("targets"))
         except (OSError, *INPUT_ERRORS) as exc:
-            aside = f"{path}.bad-{time.strftime('%Y%m%dT%H%M%S')}"
+            self.trial.passed()
+            aside = move_aside(path)
             log.warning("state file %s unreadable (%.200s): moved to %s", path, exc, aside)
-            try:
-                os.replace(path, aside)
-            except OSError:
-                pass
             return
         log.info("targets kept from the last run: %s", self.servo.targets())
 
@@ -457,6 +465,8 @@ class ControllerService:
                 self.maybe_act()
             self.maybe_act()
             self._save_targets()
+            if self.trial is not None:
+                self.trial.tick()
 
     def describe(self) -> str:
         sv = self.servo
@@ -469,6 +479,8 @@ class ControllerService:
         return f"{self.seq} commands, {self.servo.counts}"
 
     def close(self) -> None:
+        if self.trial is not None:
+            self.trial.passed()
         self._save_targets(force=True)
         self.ep.undeclare()
 

@@ -314,12 +314,13 @@ def test_9_absurd_requests_are_refused(stack):
         assert not ok and why in out["error"], out
     ok, info = stack.query("sensors/tracker/info?format=json")
     assert ok and np.isfinite(_numbers(info["calibration"])).all(), info["calibration"]
-    # the sim/jacobian flood of 3 MB requests: dropped before they queue
+    # the sim/jacobian flood of 3 MB requests: refused before they queue
     rss = rss_mb(stack.procs["sim"].pid)
     big = b"x" * (3 << 20)
     for _ in range(50):
-        replies = list(stack.client.get(stack.key("sim/jacobian"), payload=big, timeout=0.5))
-        assert all(r.ok is None for r in replies)
+        replies = list(stack.client.get(stack.key("sim/jacobian"), payload=big, timeout=2.0))
+        assert replies and all(r.ok is None for r in replies)
+        assert b"more than the 65536 a request may carry" in replies[0].err.payload.to_bytes()
     assert rss_mb(stack.procs["sim"].pid) < rss + 60
     # one wildcard control query may not reset every service at once
     t_before = stack.query("sim/control?format=json", b'{"op": "status"}')[1]["t"]

@@ -134,7 +134,8 @@ def _features(sensor: str, state_seq: int, y) -> bytes:
 
 
 def test_an_unannounced_sensor_and_a_sample_ahead_of_the_sim_are_not_used(stack):
-    c0, e0 = _controller(stack)["counts"], _estimator(stack)
+    c, e0 = _controller(stack), _estimator(stack)
+    c0, c0_roster = c["counts"], c["roster"]["strangers"]
     ahead0 = e0["sensors"]["tracker"]["ahead"]
     for _ in range(20):
         seq = _newest_seq(stack)
@@ -145,20 +146,26 @@ def test_an_unannounced_sensor_and_a_sample_ahead_of_the_sim_are_not_used(stack)
         time.sleep(0.05)
     time.sleep(0.3)
     c1, e1 = _controller(stack), _estimator(stack)
-    assert c1["counts"]["unannounced"] >= c0["unannounced"] + 20
+    # "evil" is not part of the stack (it is not among its sensors): counted, not used
+    strangers0 = c0_roster.get("evil", 0)
+    assert c1["roster"]["strangers"]["evil"] >= strangers0 + 20
     assert c1["counts"]["ahead"] >= c0["ahead"] + 20
     assert {v["sensor"] for v in c1["inputs"].values()} == {"tracker"}
     assert max(abs(v) for v in c1["features"]) < 1e3  # never the fakes' 9000 px
-    assert e1["sensors"]["evil"]["unannounced"] >= 20 and e1["sensors"]["evil"]["updates"] == 0
+    assert e1["roster"]["strangers"]["evil"] >= 20 and "evil" not in e1["sensors"]
     assert e1["sensors"]["tracker"]["ahead"] >= ahead0 + 20
     assert e1["owners"] == {"u1": "tracker", "v1": "tracker"}
 
 
 def test_a_second_announced_source_of_a_feature_is_flagged_never_mixed(stack):
-    """A client that announces itself as a sensor (a token, an info reply) and sends
-    the tracker's features: both the estimator and the controller report the conflict,
-    and keep using the tracker."""
+    """A client that announces itself as a sensor (a token, an info reply), adopted as
+    part of the stack (a stranger's features are not even looked at), and sends the
+    tracker's features: both the estimator and the controller report the conflict, and
+    keep using the tracker."""
     c = stack.client
+    for key in ("estimator/control?format=json", "controller/control?format=json"):
+        ok, out = stack.query(key, json.dumps({"op": "adopt", "sensor": "rival"}))
+        assert ok, out
     info = {"id": "rival", "kind": "tracker", "features": ["u1", "v1"], "calibration": "c0"}
     queryable = c.declare_queryable(
         stack.key("sensors/rival/info"),

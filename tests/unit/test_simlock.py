@@ -25,6 +25,7 @@ def test_the_first_sim_is_followed_and_another_is_refused_and_counted_once_by_na
     lock.check("features", "a")  # the followed sim's
     lock.check("features", None)  # a sensor that does not say
     assert lock.report() == {
+        "stack": "",
         "boot": "a",
         "refused": {"b": 3},
         "refused_others": 0,
@@ -60,6 +61,16 @@ def test_a_flood_of_made_up_boots_is_counted_not_kept():
         lock.state(f"x{i}")
     r = lock.report()
     assert len(r["refused"]) == SimLock.NAMED and r["refused_others"] == 1000 - SimLock.NAMED
+
+
+def test_a_sim_of_another_stack_is_refused_whatever_its_boot():
+    clock = Clock()
+    lock = SimLock(clock=clock, stack="up7447")
+    assert not lock.state("b", "up7471").use
+    assert not lock.state("b", None).use  # a sim that names no stack
+    clock.t = 100.0  # however long the stack's own is silent
+    assert not lock.state("b", "up7471").use
+    assert lock.state("a", "up7447").use and lock.boot == "a"
 
 
 def test_a_handover_must_be_positive():

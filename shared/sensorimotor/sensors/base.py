@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from sensorimotor.maths import quat2mat, rotmat
-from sensorimotor.messages import Features, check_request
+from sensorimotor.messages import MAX_TEXT, Features, check_request
 from sensorimotor.perception.shape import NoMeasurement
 from sensorimotor.scenes import Scene, SensorSetup, make_scene, scene_class
 
@@ -241,7 +241,8 @@ class Sensor:
             y = self.measure()
         except NoMeasurement as exc:
             self.counts["lost"] += 1
-            return Reading(world.t, world.seq, None, str(exc))
+            # (the schema holds a reason to MAX_TEXT: a longer one would lose the loss)
+            return Reading(world.t, world.seq, None, str(exc)[:MAX_TEXT])
         if not np.isfinite(y).all():  # a pipeline bug must not leak NaN downstream
             self.counts["lost"] += 1
             return Reading(world.t, world.seq, None, "the pipeline produced a non-finite value")

@@ -88,8 +88,20 @@ class Endpoints:
         def bounded(query) -> None:
             payload = query.payload
             if payload is not None and len(payload) > self.MAX_REQUEST:
+                # refused here, with a constant short reply: no parsing, no queueing
                 self.oversized += 1
-                query.drop()  # the querier's get ends with no reply
+                fmt = query_format(query.parameters)
+                why = (
+                    f"payload: {len(payload)} bytes, more than the {self.MAX_REQUEST} a "
+                    "request may carry"
+                )
+                try:
+                    query.reply_err(
+                        reply_payload({"ok": False, "error": why}, fmt),
+                        encoding=zenoh.Encoding(reply_encoding(fmt)),
+                    )
+                finally:
+                    query.drop()
                 return
             sink(query)
 
