@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import time
 
 import pytest
@@ -62,3 +63,17 @@ def sim_answered(procs, timeout: float = 2.0) -> dict | None:
         return sim_status(procs, timeout)
     except (NoReply, AssertionError):
         return None
+
+
+@pytest.fixture(scope="session")
+def secrets(tmp_path_factory):
+    """The secure profile's files (deploy/secure/make-secrets.sh), made once a run."""
+    out = tmp_path_factory.mktemp("secrets")
+    done = subprocess.run(
+        [str(ROOT / "deploy" / "secure" / "make-secrets.sh"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    return out

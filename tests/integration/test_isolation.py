@@ -224,19 +224,9 @@ def test_bridged_stacks_each_follow_their_own_sim(capsys):
         b.close()
 
 
-def test_a_secure_stack_beside_a_plain_one_is_unbridgeable(tmp_path, capsys):
+def test_a_secure_stack_beside_a_plain_one_is_unbridgeable(secrets, tmp_path, capsys):
     """Its router dials nothing, it carries its own sim's states only, and a target a
     plain client puts reaches the plain controller, never the secure one."""
-    secrets = tmp_path / "secrets"
-    from sensorimotor.transport.local import ROOT
-
-    made = subprocess.run(
-        [str(ROOT / "deploy" / "secure" / "make-secrets.sh"), str(secrets)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert made.returncode == 0, made.stderr
     port = free_port()
     plain = _up(port, tmp_path, "plain")
     secure = LocalStack(ROBOT, secure=secrets)

@@ -18,25 +18,12 @@ import pytest
 import zenoh
 
 from sensorimotor.messages import encode
-from sensorimotor.transport.local import ROOT, LocalStack, client_config, wait_for
+from sensorimotor.transport.local import LocalStack, client_config, wait_for
 from tests.integration.conftest import sim_status
 
 pytestmark = pytest.mark.integration
 
 SERVICES = ("sim", "tracker", "estimator", "controller")
-
-
-@pytest.fixture(scope="module")
-def secrets(tmp_path_factory):
-    out = tmp_path_factory.mktemp("secrets")
-    done = subprocess.run(
-        [str(ROOT / "deploy" / "secure" / "make-secrets.sh"), str(out)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    return out
 
 
 @pytest.fixture(scope="module")
