@@ -295,3 +295,26 @@ def typing_hints(cls):
     import typing
 
     return typing.get_type_hints(cls)
+
+
+def test_the_state_folder_is_the_robots_own_and_fresh_moves_what_it_holds_aside(tmp_path):
+    from sensorimotor.cli import claim_state_folder, state_folder
+
+    env = {"XDG_STATE_HOME": str(tmp_path)}
+    assert state_folder("arm", environ=env) == tmp_path / "sensorimotor" / "arm"
+    assert state_folder("arm", str(tmp_path / "mine"), env) == tmp_path / "mine"
+    folder = tmp_path / "f"
+    folder.mkdir()
+    (folder / "estimator.msgpack").write_bytes(b"learnt")
+    (folder / "controller.state").write_bytes(b"targets")
+    got, lock = claim_state_folder("arm", str(folder), fresh=True)
+    try:
+        assert got == folder and not (folder / "estimator.msgpack").exists()
+        (aside,) = folder.glob("previous-*")
+        assert (aside / "estimator.msgpack").read_bytes() == b"learnt"
+        assert (aside / "controller.state").read_bytes() == b"targets"
+        with pytest.raises(ValueError, match="is held by another sensorimotor up"):
+            claim_state_folder("arm", str(folder), fresh=False)
+    finally:
+        lock.close()
+    claim_state_folder("arm", str(folder), fresh=False)[1].close()  # released
