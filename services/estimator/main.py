@@ -370,6 +370,7 @@ class EstimatorService:
             "sim": self.ingest.lock.report(),
             "snapshots": dict(self.snapshots),
             "overruns": self.ep.overruns,
+            "oversized": self.ep.oversized,
         }
 
     #: The ops of ``estimator/control`` and the fields each takes.

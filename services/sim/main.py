@@ -326,6 +326,7 @@ class Sim:
                 "watchdog_trips": self.watchdog_trips,
                 "superseded": self.superseded,
                 "overruns": self.ep.overruns,
+                "oversized": self.ep.oversized,
                 "busy": self.busy,
                 "instabilities": self.scene.instabilities,
                 "params": dict(self.scene.params),

@@ -322,6 +322,8 @@ def test_9_absurd_requests_are_refused(stack):
         assert replies and all(r.ok is None for r in replies)
         assert b"more than the 65536 a request may carry" in replies[0].err.payload.to_bytes()
     assert rss_mb(stack.procs["sim"].pid) < rss + 60
+    status = stack.query("sim/control?format=json", b'{"op": "status"}')[1]
+    assert status["oversized"] >= 50
     # one wildcard control query may not reset every service at once
     t_before = stack.query("sim/control?format=json", b'{"op": "status"}')[1]["t"]
     replies = list(

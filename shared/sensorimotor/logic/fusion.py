@@ -709,7 +709,10 @@ class Fusion:
             not isinstance(calibrations, dict)
             or len(calibrations) > self.MAX_SENSORS
             or not all(
-                isinstance(k, str) and isinstance(v, str) and len(k) <= 64 and len(v) <= 256
+                isinstance(k, str)
+                and isinstance(v, str)
+                and len(k) <= MAX_NAME
+                and len(v) <= MAX_TEXT
                 for k, v in calibrations.items()
             )
         ):

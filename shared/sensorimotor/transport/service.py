@@ -46,7 +46,7 @@ class Endpoints:
         self.session = session
         self.queue: queue.Queue = queue.Queue(maxsize=maxsize)
         self.overruns = 0
-        self.oversized = 0  # requests over MAX_REQUEST, dropped unanswered
+        self.oversized = 0  # requests over MAX_REQUEST, refused in the callback
         self._declared: list[Any] = []
         self._publishers: dict[str, Any] = {}
 
@@ -77,9 +77,10 @@ class Endpoints:
     def subscribe(self, key: str, tag: str, into=None, stamped: bool = False) -> None:
         self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into, stamped)))
 
-    #: The largest request a queryable takes: larger ones are dropped in the callback
-    #: (a length check, no work), before they can queue (200 queued 3 MB sim/jacobian
-    #: queries took the sim from 87 to 466 MB, and the lockstep loop to 2.6 steps/s).
+    #: The largest request a queryable takes: larger ones are refused in the callback (a
+    #: length check and a constant short reply, no parsing), before they can queue (200
+    #: queued 3 MB sim/jacobian queries took the sim from 87 to 466 MB, and the lockstep
+    #: loop to 2.6 steps/s).
     MAX_REQUEST = 64 << 10
 
     def queryable(self, key: str, tag: str, into=None) -> None:
