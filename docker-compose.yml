@@ -2,7 +2,7 @@
 #
 #   docker compose up                      # the beam scene
 #   SCENE=ultrasound docker compose --profile ultrasound up
-#   docker compose stop camera && docker compose --profile alt up -d tracker   # swap
+#   sensorimotor swap camera tracker       # swap (it adopts the tracker, then stops one, starts the other)
 #   docker compose --profile record up     # and record the run (./recordings/*.mcap)
 #   docker compose --profile viz up        # and the live view: Foxglove on ws://localhost:8765
 #
@@ -129,11 +129,11 @@ services:
 
   estimator:
     <<: *service
-    # --sensors: the sensor services this file declares, the only ones it adopts (a
-    # stranger with a token and features is ignored; `sensorimotor swap` adopts others)
+    # It adopts only the scene's own sensor services (the beam's camera; the ultrasound's
+    # camera, force and ultrasound): a stranger with a token and features is ignored, and
+    # the tracker joins by `sensorimotor swap camera tracker` (or `sensorimotor adopt`)
     command: ["python", "-m", "services.estimator.main",
-              "--method", "${METHOD:-kalman}", "--snapshot", "/data/estimator.msgpack",
-              "--sensors", "camera,tracker,force,ultrasound"]
+              "--method", "${METHOD:-kalman}", "--snapshot", "/data/estimator.msgpack"]
     volumes:
       - estimator-data:/data
     healthcheck:
@@ -144,7 +144,7 @@ services:
     <<: *service
     # its targets survive a restart (the default target otherwise)
     command: ["python", "-m", "services.controller.main", "--state-file",
-              "/data/controller.state", "--sensors", "camera,tracker,force,ultrasound"]
+              "/data/controller.state"]
     volumes:
       - controller-data:/data
     depends_on:

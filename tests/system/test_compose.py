@@ -245,6 +245,11 @@ def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, 
 
 
 def test_camera_to_tracker_swap_re_converges(stack):
+    # the operator's half of the swap first (what `sensorimotor swap` sends): the stack
+    # adopts only its scene's sensors, and a tracker it was not told of is a stranger
+    for key in ("estimator/control?format=json", "controller/control?format=json"):
+        ok, out = stack.bus.query(key, json.dumps({"op": "adopt", "sensor": "tracker"}))
+        assert ok and out["new"], out
     stack.run("stop", "camera")
     stack.up("tracker", profile="alt")
     deadline = time.monotonic() + 60
