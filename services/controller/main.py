@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -48,7 +47,7 @@ from sensorimotor.messages import (
     encode,
     parse_request,
 )
-from sensorimotor.probation import Probation, move_aside
+from sensorimotor.probation import Probation
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -302,25 +301,15 @@ class ControllerService:
         sensorimotor.probation)."""
         path = self.settings.state_file
         self.trial = Probation(path) if path else None
-        if not path or not Path(path).exists():
+        if self.trial is None:
             return
-        if self.trial.failed_before():
-            self.trial.passed()
-            aside = move_aside(path)
-            log.warning(
-                "state file %s: the last start with it did not survive; moved to %s", path, aside
-            )
-            return
-        try:
-            self.trial.begin()
-            kept = load_state(path, max_bytes=1 << 20)
-            self.servo.restore_targets(kept.get("targets"))
-        except (OSError, *INPUT_ERRORS) as exc:
-            self.trial.passed()
-            aside = move_aside(path)
-            log.warning("state file %s unreadable (%.200s): moved to %s", path, exc, aside)
-            return
-        log.info("targets kept from the last run: %s", self.servo.targets())
+        restored, why = self.trial.restore(
+            lambda: self.servo.restore_targets(load_state(path, max_bytes=1 << 20).get("targets"))
+        )
+        if restored:
+            log.info("targets kept from the last run: %s", self.servo.targets())
+        elif why:  # moved aside: the defaults apply
+            log.warning("state file %s: %s", path, why)
 
     #: Seconds between writes of the state file (a flood of targets is not a flood of
     #: fsyncs); the last one is written on the next loop after, and at close.

@@ -45,7 +45,7 @@ from sensorimotor.messages import (
     encode,
     query_parameter,
 )
-from sensorimotor.probation import Probation, move_aside
+from sensorimotor.probation import Probation
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
 from sensorimotor.transport.service import Endpoints, answer, request_of, serve
@@ -174,39 +174,16 @@ class EstimatorService:
         self._faults = RateLimitedLog(log)
         self._last_save = float("-inf")  # of a save op (a quota in time)
         self.trial = Probation(settings.snapshot) if settings.snapshot else None
-        if self.trial is not None and self.trial.failed_before():
-            # the last start that restored it ended before trusting it: whatever the
-            # cause, not again (a crafted snapshot crash-looped the estimator 5 times)
-            aside = move_aside(settings.snapshot) if Path(settings.snapshot).exists() else None
-            self.trial.passed()
-            log.warning(
-                "snapshot %s: the last start that restored it did not survive; moved to "
-                "%s, starting fresh",
-                settings.snapshot,
-                aside,
-            )
-        elif settings.snapshot and Path(settings.snapshot).exists():
-            try:
-                self.trial.begin()
-                self.fusion.restore(load_state(settings.snapshot))
+        if self.trial is not None:
+            snapshot = settings.snapshot
+            restored, why = self.trial.restore(lambda: self.fusion.restore(load_state(snapshot)))
+            if restored:
                 self.snapshots["loaded"] += 1
                 log.info(
-                    "restored %s: %s, %d updates",
-                    settings.snapshot,
-                    self.fusion.method,
-                    self.fusion.updates,
+                    "restored %s: %s, %d updates", snapshot, self.fusion.method, self.fusion.updates
                 )
-            except (OSError, *INPUT_ERRORS) as exc:
-                # a bad snapshot is moved aside, and the estimator starts fresh
-                self.trial.passed()
-                aside = move_aside(settings.snapshot)
-                log.warning(
-                    "snapshot %s not restored (%s: %.200s); moved to %s, starting fresh",
-                    settings.snapshot,
-                    type(exc).__name__,
-                    exc,
-                    aside,
-                )
+            elif why:  # moved aside: the estimator starts fresh
+                log.warning("snapshot %s: %s; starting fresh", snapshot, why)
 
     def _snapshot_file(self, name) -> Path:
         """The snapshot ``name`` (None: the configured one) in the snapshot folder, the

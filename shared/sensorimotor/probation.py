@@ -5,19 +5,20 @@ not the fifth (a crafted snapshot once crash-looped the estimator five times, an
 file was never moved aside: restoring it succeeded, and each publish after failed).
 
     trial = Probation(path)
-    if trial.failed_before():      # the last start with this file did not survive it
-        move_aside(path)
-    else:
-        trial.begin(); restore(path)
-    ...                            # once the service has run on it a while, or stops:
-    trial.passed()
+    restored, why = trial.restore(lambda: service.restore(load_state(path)))
+    ...                            # from the service's loop: trusted after TRIAL seconds
+    trial.tick()
+    trial.passed()                 # or when it stops in order
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+from sensorimotor.messages import INPUT_ERRORS
 
 
 class Probation:
@@ -51,6 +52,29 @@ class Probation:
     def passed(self) -> None:
         self._since = None
         self.marker.unlink(missing_ok=True)
+
+    def restore(self, read: Callable[[], None]) -> tuple[bool, str | None]:
+        """Restore the file on trial, ``read()`` taking it in: (whether it was restored,
+        why not when it was moved aside).  It is moved aside, not read, when the last
+        start that restored it did not survive; and when ``read`` refuses it (OSError or
+        a bad input).  No file: (False, None)."""
+        if not self.path.exists():
+            self.passed()  # (a marker without its file: nothing to try)
+            return False, None
+        if self.failed_before():
+            # whatever the cause, not again (a crafted snapshot crash-looped the
+            # estimator five times)
+            self.passed()
+            aside = move_aside(self.path)
+            return False, f"the last start that restored it did not survive; moved to {aside}"
+        self.begin()
+        try:
+            read()
+        except (OSError, *INPUT_ERRORS) as exc:
+            self.passed()
+            aside = move_aside(self.path)
+            return False, f"not restored ({type(exc).__name__}: {str(exc)[:200]}); moved to {aside}"
+        return True, None
 
 
 def move_aside(path: str | os.PathLike) -> str | None:

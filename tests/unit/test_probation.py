@@ -35,3 +35,23 @@ def test_moved_aside_is_kept_under_a_new_name(tmp_path):
     aside = move_aside(f)
     assert not f.exists() and open(aside, "rb").read() == b"learnt"
     assert move_aside(tmp_path / "missing") is None
+
+
+def test_restore_reads_the_file_on_trial_or_moves_it_aside_saying_why(tmp_path):
+    f = tmp_path / "s.msgpack"
+    assert Probation(f).restore(lambda: None) == (False, None)  # no file: nothing tried
+    f.write_bytes(b"x")
+    trial = Probation(f)
+    assert trial.restore(lambda: None) == (True, None) and trial.failed_before()
+    # the process dies on trial; the next start moves the file aside, unread
+    read = []
+    restored, why = Probation(f).restore(lambda: read.append(1))
+    assert not restored and read == [] and "did not survive; moved to" in why
+    assert not f.exists() and not Probation(f).failed_before()
+    f.write_bytes(b"x")
+
+    def refuse():
+        raise ValueError("state.type: expected 'kalman'")
+
+    restored, why = Probation(f).restore(refuse)
+    assert not restored and "not restored (ValueError: state.type" in why and not f.exists()
