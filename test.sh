@@ -3,6 +3,7 @@
 #   ./test.sh                   # unit, integration and system (docker compose) tests
 #   ./test.sh -m "not system"   # any pytest arguments pass through
 #   ./test.sh -m system         # the system tests alone
+#   ./test.sh -m "not slow"     # the fast lane, for the edit-test loop (under 90 s)
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
@@ -57,5 +58,10 @@ echo "test.sh: ruff" >&2
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 
-echo "test.sh: pytest" >&2
-exec .venv/bin/python -m pytest "$@"
+# In parallel: pytest-xdist workers, each with its own block of ports (tests/conftest.py);
+# tests sharing a module's stack stay on one worker (--dist loadgroup).  Most of a stack's
+# time is waiting, so twice as many workers as cores keeps the cores busy.  Arguments
+# after these win: ./test.sh -n 0 runs in this process alone.
+WORKERS=${SENSORIMOTOR_TEST_WORKERS:-$(( $(nproc) * 2 ))}
+echo "test.sh: pytest, $WORKERS workers" >&2
+exec .venv/bin/python -m pytest -n "$WORKERS" --dist loadgroup "$@"

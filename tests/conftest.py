@@ -13,6 +13,13 @@ from sensorimotor.transport.local import client_config, free_port
 
 __all__ = ["client_config", "free_port"]
 
+# Each pytest-xdist worker its own block of ports, below the kernel's ephemeral range, so
+# that no two workers' stacks (nor a connection's source port) ever take the same one.
+_worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _worker.startswith("gw") and _worker[2:].isdigit():
+    _lo = 20000 + 1000 * (int(_worker[2:]) % 12)
+    os.environ["SENSORIMOTOR_PORTS"] = f"{_lo}-{_lo + 999}"
+
 
 @pytest.hookimpl(wrapper=True, tryfirst=True)
 def pytest_runtest_makereport(item, call):
@@ -21,6 +28,19 @@ def pytest_runtest_makereport(item, call):
     rep = yield
     setattr(item, f"rep_{rep.when}", rep)
     return rep
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every system test is slow.  Under pytest-xdist (``--dist loadgroup``), the tests
+    that share a module-scoped fixture (one stack for the module) go to one worker
+    together, so that the stack starts once; the rest spread one test at a time."""
+    for item in items:
+        if item.get_closest_marker("system"):
+            item.add_marker(pytest.mark.slow)
+        defs = getattr(item, "_fixtureinfo", None)
+        scopes = {d.scope for ds in defs.name2fixturedefs.values() for d in ds} if defs else set()
+        if "module" in scopes:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -39,3 +59,44 @@ def _state_home(tmp_path_factory):
 @pytest.fixture
 def port() -> int:
     return free_port()
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--timings",
+        metavar="FILE",
+        help="write each test's wall and CPU seconds (its own process and the children "
+        "it waited for) to FILE as JSON lines, for finding where the suite's time goes",
+    )
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    path = item.config.getoption("--timings")
+    if not path:
+        return (yield)
+    import json
+    import resource
+    import time
+
+    def cpu():
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime, kids.ru_utime + kids.ru_stime
+
+    t0, (s0, c0) = time.monotonic(), cpu()
+    out = yield
+    t1, (s1, c1) = time.monotonic(), cpu()
+    with open(path, "a") as f:
+        f.write(
+            json.dumps(
+                {
+                    "test": item.nodeid,
+                    "wall": round(t1 - t0, 3),
+                    "cpu_self": round(s1 - s0, 3),
+                    "cpu_children": round(c1 - c0, 3),
+                }
+            )
+            + "\n"
+        )
+    return out

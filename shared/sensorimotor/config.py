@@ -291,7 +291,9 @@ def unknown_environment(classes, environ=None) -> list[str]:
     import difflib
 
     environ = os.environ if environ is None else environ
-    known = {ENV_PREFIX + "CONFIG", LOG_LEVEL}
+    # (and SENSORIMOTOR_PORTS, no setting: the range of ports a local test stack draws
+    # from, transport.local.free_port)
+    known = {ENV_PREFIX + "CONFIG", LOG_LEVEL, ENV_PREFIX + "PORTS"}
     for cls in classes:
         known |= set(environment_names(cls))
     out = []

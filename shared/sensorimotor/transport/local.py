@@ -20,6 +20,7 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -45,11 +46,50 @@ class StopFailed(RuntimeError):  # noqa: N818
     """A service that did not stop on SIGINT."""
 
 
+#: ``SENSORIMOTOR_PORTS=LO-HI``: the ports :func:`free_port` gives, each process's own
+#: range (a test worker's, so that parallel workers' stacks never meet on a port).
+PORTS_ENV = "SENSORIMOTOR_PORTS"
+_next_port: list[int] = []  # the range's next candidate, once drawn
+
+
+def port_range(env=os.environ) -> tuple[int, int] | None:
+    """``SENSORIMOTOR_PORTS`` as (lo, hi), inclusive; None when unset."""
+    text = env.get(PORTS_ENV, "").strip()
+    if not text:
+        return None
+    try:
+        lo, hi = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise ValueError(f"{PORTS_ENV}: expected LO-HI, like 20000-21999, got {text!r}") from None
+    if not 1024 <= lo < hi <= 65535:
+        raise ValueError(f"{PORTS_ENV}: expected 1024 <= LO < HI <= 65535, got {text!r}")
+    return lo, hi
+
+
 def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port on 127.0.0.1 that nothing listens on now: the kernel's pick, or with
+    ``SENSORIMOTOR_PORTS`` set, the next one of that range that binds (round-robin, from a
+    random start, so that a child with the same range starts elsewhere).  A range below
+    the kernel's ephemeral ports (32768 up, here) also keeps a port from being taken
+    as the source port of some connection between this call and the router's listen."""
+    bounds = port_range()
+    if bounds is None:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+    lo, hi = bounds
+    if not _next_port or not lo <= _next_port[0] <= hi:
+        _next_port[:] = [lo + secrets.randbelow(hi - lo + 1)]
+    for _ in range(hi - lo + 1):
+        port = _next_port[0]
+        _next_port[0] = lo if port >= hi else port + 1
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:  # taken: the next one
+                continue
+            return port
+    raise OSError(f"{PORTS_ENV}={lo}-{hi}: no port of the range is free")
 
 
 def client_config(endpoint: str, file: str | os.PathLike | None = None) -> zenoh.Config:
