@@ -696,18 +696,26 @@ def cmd_status(a) -> int:
     import contextlib
     import io
 
+    from sensorimotor.transport.bus import StopSignal
+
     with _client(a) as session:
         if a.watch is None:
             return _status(a, session)
-        while True:
-            text = io.StringIO()
-            with contextlib.redirect_stdout(text):
-                _status(a, session)
-            stamp = time.strftime("%H:%M:%S")
-            # home the cursor and clear the screen, then the whole frame at once
-            sys.stdout.write(f"\033[H\033[J{text.getvalue()}({stamp}, every {a.watch:g} s)\n")
-            sys.stdout.flush()
-            time.sleep(a.watch)
+        # Ctrl-C sets an event, checked between frames: a KeyboardInterrupt raised in the
+        # middle of a Zenoh query once left the CLI spinning, deaf to the signal, for 30 s
+        # (its queries time out in 5 s each, inside the grace)
+        with StopSignal(grace=30.0) as stop:
+            while not stop.is_set():
+                text = io.StringIO()
+                with contextlib.redirect_stdout(text):
+                    _status(a, session)
+                stamp = time.strftime("%H:%M:%S")
+                # home the cursor and clear the screen, then the whole frame at once
+                frame = f"\033[H\033[J{text.getvalue()}({stamp}, every {a.watch:g} s)\n"
+                sys.stdout.write(frame)
+                sys.stdout.flush()
+                stop.wait(a.watch)
+        return 130
 
 
 def _restarts(services: dict) -> str:
