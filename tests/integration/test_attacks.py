@@ -22,7 +22,7 @@ from sensorimotor.logic.fusion import Fusion
 from sensorimotor.messages import decode, encode
 from sensorimotor.transport.local import LocalStack, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 SERVICES = ("sim", "tracker", "estimator", "controller")
 

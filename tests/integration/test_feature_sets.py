@@ -20,7 +20,7 @@ import pytest
 from sensorimotor.scenes import scene_class
 from sensorimotor.transport.local import LocalStack, NoReply
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 #: The ultrasound with the camera's 3-D orientation (m = 5).
 ORIENTATION = ["--scene", "ultrasound", "--option", "camera.output=orientation"]

@@ -25,7 +25,7 @@ from sensorimotor.messages import decode
 from sensorimotor.transport.local import LocalStack, features, wait_for
 from tests.integration.conftest import converged
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 SERVICES = ("sim", "tracker", "estimator", "controller")
 PERIOD = 0.05  # the sim's default control period

@@ -137,6 +137,7 @@ def generated(rng: np.random.Generator, kind: str) -> bytes:
     return msgpack.packb(body)
 
 
+@pytest.mark.slow
 def test_no_single_message_stops_a_service_and_fuzz_kills_nothing(request, tmp_path):
     stack = LocalStack("hx" + str(abs(hash(request.node.nodeid)) % 10**6), quiet=True)
     try:
@@ -261,6 +262,7 @@ def test_save_and_load_stay_in_the_snapshot_folder_and_a_bad_snapshot_is_moved_a
     assert procs.procs["estimator"].poll() is None
 
 
+@pytest.mark.slow
 def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
     """5 s of commands (absurd: refused) and ground-truth queries as fast as a client can
     send: the sim's queues are bounded (the oldest dropped, counted), its RSS stays
@@ -290,6 +292,7 @@ def test_a_flood_of_commands_and_queries_keeps_the_sim_bounded(procs):
     print(f"flood: {sent} commands in 5 s, sim RSS {before:.0f} → {peak:.0f} MB, {st}")
 
 
+@pytest.mark.slow
 def test_a_flood_of_every_key_and_queryable_stops_no_service(request):
     """5 s of every kind of put a client can make (commands, junk states, features from
     ever new sensor ids and stamped 10⁹ ahead, targets, Jacobians) and queries on every

@@ -24,7 +24,7 @@ from sensorimotor.messages import decode
 from sensorimotor.transport.local import LocalStack, client_config, free_port
 from tests.integration.sockets import dialled
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROBOT = "twin"
 #: A planar target near the default (px), that a plain client puts

@@ -17,7 +17,7 @@ from sensorimotor.messages import encode
 from sensorimotor.scenes.beam import BeamScene
 from tests.integration.conftest import ROOT, converged, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 SENSORS = {"beam": ["camera"], "ultrasound": ["camera", "force", "ultrasound"]}
 

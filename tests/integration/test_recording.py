@@ -15,7 +15,7 @@ import pytest
 from sensorimotor.recording import mcapfile, replay
 from tests.integration.conftest import ROOT, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def control(procs, **body):
@@ -74,6 +74,9 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     wait_for(lambda: updates(procs) >= n + 100, 60, "100 more updates")
     ok, stopped = control(procs, op="stop")
     assert ok and stopped["files"] == [str(first), str(tmp_path / "run_0001.mcap")], stopped
+    # (what the live estimator counted so far, for a replay that does not match)
+    ok, est = procs.query("estimator/state?format=json")
+    counted = {k: est.get(k) for k in ("sensors", "updates", "waiting", "events")}
 
     # what it holds: every stream, its views, the sampled truth and states
     info = mcapfile.info(first)
@@ -102,8 +105,13 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     live = replay.live_of(contents)
     assert live.method == "kalman" and live.first_updates == 0
     res = replay.replay_method(contents, live, "kalman")
-    assert res.live_compared >= 200, res.summary()
-    assert res.live_match is not None and res.live_match <= 1e-9, res.summary()
+    why = {
+        "replay": res.summary(),
+        "replayed": {k: s.counts for k, s in res.fusion.sensors.items()},
+        "live": counted,
+    }
+    assert res.live_compared >= 200, why
+    assert res.live_match is not None and res.live_match <= 1e-9, why
     assert res.updates >= 250 and res.errors
 
     out = cli(None, "replay", str(first), "--method", "kalman,broyden", "--json")

@@ -8,6 +8,8 @@ import pytest
 from sensorimotor.logic.loop import Loop
 from sensorimotor.sensors import SensorSpec
 
+pytestmark = pytest.mark.slow
+
 
 def test_the_probe_pushed_out_of_the_image_slice_comes_back_and_reconverges():
     with Loop("ultrasound", ["camera", "force", "ultrasound"], method="kalman") as loop:

@@ -21,7 +21,7 @@ from sensorimotor.messages import encode
 from sensorimotor.transport.local import LocalStack, client_config, wait_for
 from tests.integration.conftest import sim_status
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 SERVICES = ("sim", "tracker", "estimator", "controller")
 

@@ -47,6 +47,7 @@ def ultrasound(procs):
     log.sub.undeclare()
 
 
+@pytest.mark.slow
 def test_every_ultrasound_sensor_publishes_features_at_its_rate(ultrasound):
     procs, log = ultrasound
     wait_for(
@@ -73,6 +74,7 @@ def test_every_ultrasound_sensor_publishes_features_at_its_rate(ultrasound):
     assert info["units"] == ["N"] and info["rate"] == 10.0 and "calibration" in info
 
 
+@pytest.mark.slow
 def test_relocating_the_camera_over_zenoh_bumps_its_calibration(ultrasound):
     procs, log = ultrasound
     wait_for(lambda: log.of("camera"), timeout=30, what="camera features")
@@ -94,6 +96,7 @@ def test_relocating_the_camera_over_zenoh_bumps_its_calibration(ultrasound):
     assert not ok and out["error"]
 
 
+@pytest.mark.slow
 def test_camera_and_tracker_are_interchangeable_on_the_beam(procs):
     procs.start("sim", "--scene", "beam", "--mode", "realtime")
     procs.start("camera", "--scene", "beam", "--rate", "10")

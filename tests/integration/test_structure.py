@@ -14,7 +14,7 @@ import pytest
 from sensorimotor.transport.local import LocalStack, NoReply
 from tests.integration.test_feature_sets import _up, controller_state_when
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def _stiffness(stack: LocalStack) -> tuple[float, float, float, dict]:

@@ -54,6 +54,7 @@ def test_puts_and_replies_carry_their_encoding(sim):
     assert json.loads(replies[0].err.payload.to_bytes())["ok"] is False
 
 
+@pytest.mark.slow
 def test_echo_prints_each_message_decoded_and_hz_its_rate(sim):
     out = cli(sim, "echo", "robot/state", "--count", "3")
     assert out.returncode == 0, out.stderr
@@ -70,6 +71,7 @@ def test_echo_prints_each_message_decoded_and_hz_its_rate(sim):
     assert 1.5 <= rate <= 2.5, out.stdout
 
 
+@pytest.mark.slow
 def test_with_no_stack_the_cli_says_so_in_one_line():
     nowhere = f"tcp/127.0.0.1:{free_port()}"
     for args in (["echo", "robot/state", "--count", "1"], ["target", "1,2"], ["status"]):
@@ -79,6 +81,7 @@ def test_with_no_stack_the_cli_says_so_in_one_line():
         assert out.stderr.strip().count("\n") == 0 and f"no stack at {nowhere}" in out.stderr
 
 
+@pytest.mark.slow
 def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
     import signal
     import time
@@ -117,6 +120,7 @@ def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_swap_without_a_compose_stack_says_so_and_starts_nothing():
     """Against a stack of ``sensorimotor up`` (or none) there is no container to stop:
     swap refuses, where it once exited 0 and started a stray compose project."""
@@ -138,6 +142,7 @@ def test_swap_without_a_compose_stack_says_so_and_starts_nothing():
     assert not after.stdout.strip()  # nothing was started
 
 
+@pytest.mark.slow
 def test_every_queryable_answers_what_its_schema_says(procs, tmp_path):
     """The stack's real replies, each checked against docs/schemas/replies (from
     sensorimotor.replies), and each key's refusal in the one error shape."""

@@ -62,6 +62,7 @@ def _up_beam(port: int, robot: str):
     return endpoint, expected, proc
 
 
+@pytest.mark.slow
 def test_up_starts_the_stack_and_ctrl_c_stops_everything(port):
     endpoint, expected, proc = _up_beam(port, "uptest")
     try:
@@ -114,6 +115,7 @@ def test_up_rejects_a_malformed_router_endpoint():
     assert "--router: expected tcp/<host>:<port>" in out.stderr
 
 
+@pytest.mark.slow
 def test_services_do_not_outlive_a_killed_up(port):
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen(
@@ -210,6 +212,7 @@ def test_up_refuses_bad_settings_before_starting_anything(port, env, args, messa
     assert "[up] started" not in out.stdout
 
 
+@pytest.mark.slow
 def test_up_honours_sensorimotor_scene(port):
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("SENSORIMOTOR_")}
@@ -258,6 +261,7 @@ def _up_state(endpoint: str, robot: str, timeout: float = 20.0) -> dict:
     raise AssertionError(f"no reply on up/state within {timeout} s")
 
 
+@pytest.mark.slow
 def test_up_restarts_a_service_and_the_router_that_die(port):
     """SIGKILL the estimator, then the router: up says so, restarts each after its
     backoff, and the stack is whole again (the others reconnect to the new router)."""
@@ -351,6 +355,7 @@ def test_a_router_that_cannot_listen_says_so_at_once(port):
     assert f"bus.listen: cannot listen on ['tcp/127.0.0.1:{port}']" in out.stderr
 
 
+@pytest.mark.slow
 def test_two_ups_of_one_robot_do_not_share_a_state_folder(port, tmp_path):
     endpoint, expected, first = _up_beam(port, "sharedstate")
     try:
@@ -380,6 +385,7 @@ def _estimator(endpoint: str, robot: str) -> dict | None:
     return None
 
 
+@pytest.mark.slow
 def test_up_keeps_what_was_learnt_across_a_sigkill(port, capsys):
     """The estimator's snapshot lives in the robot's state folder: a SIGKILLed estimator
     comes back with the Jacobian of its last snapshot, and says so (under up it once came

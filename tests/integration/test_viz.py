@@ -13,7 +13,7 @@ from sensorimotor.transport.local import free_port
 from tests.integration.conftest import wait_for
 from tests.integration.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def connect(port: int, timeout: float = 60.0) -> FoxgloveClient:

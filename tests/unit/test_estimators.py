@@ -405,6 +405,7 @@ def test_a_single_outlier_is_gated_and_a_moved_sensor_inflates():
     assert rel_error(est.jacobian, A2) < 0.01
 
 
+@pytest.mark.slow
 def test_distributed_remembers_a_region_that_broyden_forgets():
     """y = (x₀²/2, x₁(1 + 0.3x₀)): the Jacobian differs between the two halves of the box."""
 

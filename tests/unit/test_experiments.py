@@ -67,10 +67,11 @@ def test_the_planar_map_is_the_scene_tracker_geometry():
         PlanarMap(11)
 
 
+@pytest.mark.slow
 def test_the_quick_run_produces_every_figure_and_number(tmp_path):
     """The CI run: every claim's PNG and JSON, every number within its stated bound,
     and the page listing them all.  The claims whose answer is exact (the laws' and the
-    secant condition's) must hold even on 3 seeds."""
+    secant condition's) must hold even on 2 seeds."""
     out = tmp_path / "quick"
     proc = subprocess.run(
         [sys.executable, "-m", "experiments", "--quick", "--check", "--out", str(out)],

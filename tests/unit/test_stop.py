@@ -38,6 +38,7 @@ def _sigterm(script: str):
     return p.returncode, out, err, time.monotonic() - t0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "hang",
     [
@@ -63,6 +64,7 @@ HANG_AT_EXIT = (
 )
 
 
+@pytest.mark.slow
 def test_a_hang_after_finalisation_is_ended_by_the_kernel():
     """faulthandler's watchdog is cancelled during finalisation; only the interval
     timer's SIGALRM (grace + 4 s) is left to end the process."""
