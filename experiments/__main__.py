@@ -63,7 +63,7 @@ def check(out: Path, numbers: list[int]) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments", description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 seeds, shorter runs: a smoke run")
+    ap.add_argument("--quick", action="store_true", help="2 seeds, shorter runs: a smoke run")
     ap.add_argument("--only", default="", help="claim numbers, comma-separated (default: all)")
     ap.add_argument(
         "--out",

@@ -35,7 +35,7 @@ TUNE_SEEDS = tuple(range(0, 5))
 REPORT_SEEDS = tuple(range(100, 120))
 #: ``--quick``: enough to produce every figure and number, not to rank anything.
 QUICK_TUNE_SEEDS = (0,)
-QUICK_REPORT_SEEDS = (100, 101, 102)
+QUICK_REPORT_SEEDS = (100, 101)
 #: Consecutive steps the true error must stay within its bound (convergence).
 HOLD = 5
 

@@ -39,7 +39,8 @@ class PlanarMap:
         if len(self.points) != points:
             raise ValueError(f"points: expected 1..{len(chain + extra)}, got {points}")
         self._body = [self.model.body(b).id for b, _ in self.points]
-        self._offset = np.array([[o, 0.0, 0.0] for _, o in self.points])
+        # (each offset is along its link's x axis: R·(o, 0, 0) = o · R's first column)
+        self._offset = np.array([[o] for _, o in self.points])
         cam = self.model.camera("view").id
         self.fovy = float(self.model.cam_fovy[cam])
         # the camera is fixed in the world: its frame once, from the scene's own data
@@ -53,8 +54,8 @@ class PlanarMap:
         d = self.data
         d.qpos[:2] = q
         mujoco.mj_kinematics(self.model, d)
-        R = d.xmat[self._body].reshape(-1, 3, 3)
-        P = d.xpos[self._body] + np.einsum("kij,kj->ki", R, self._offset)
+        # xmat rows are row-major 3×3: entries 0, 3, 6 are the first column
+        P = d.xpos[self._body] + d.xmat[self._body][:, 0::3] * self._offset
         uv = project(P, self._R, self._t, self.fovy)
         if self.rotate:
             c, s = np.cos(self.rotate), np.sin(self.rotate)

@@ -42,18 +42,21 @@ GAINS = (0.03, 0.1, 0.3, 0.6, 1.0)
 SIGMAS = (0.0, 0.25, 1.0, 2.0)
 STEP = 0.02  # rad per exploration step
 CHANGE, STEADY, AFTER = 800, 300, 400
+#: ``--quick``: the change sooner and fewer steps after it (still a steady window before
+#: it and the curve's 200 steps after)
+QUICK_CHANGE, QUICK_AFTER = 450, 250
 ROLL = np.radians(30.0)
 
 
-def one(gain: float, sigma: float, seed: int) -> dict:
+def one(gain: float, sigma: float, seed: int, change: int = CHANGE, after: int = AFTER) -> dict:
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
     est = Broyden(2, 2, gain=gain, A0=crude(pm.jacobian(x0)), min_step=0.0)
     y = pm.features(x0) + sigma * rng.standard_normal(2)
     errors, secant = [], []
-    for t, (u, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, CHANGE + AFTER)):
-        if t == CHANGE:
+    for t, (u, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, change + after)):
+        if t == change:
             pm.rotate = ROLL
         y_new = pm.features(x) + sigma * rng.standard_normal(2)
         delta = y_new - y
@@ -63,19 +66,20 @@ def one(gain: float, sigma: float, seed: int) -> dict:
             secant.append(float(np.linalg.norm(est.jacobian @ u - delta) / np.linalg.norm(delta)))
         errors.append(relative_error(est.jacobian, pm.jacobian(x)))
     e = np.array(errors)
-    steady = float(e[CHANGE - STEADY : CHANGE].mean())
+    steady = float(e[change - STEADY : change].mean())
     return {
         "gain": gain,
         "sigma": sigma,
         "error": steady,
-        "lag": recovery(e, CHANGE, steady),
+        "lag": recovery(e, change, steady),
         "secant": float(np.median(secant)),
-        "curve": e[CHANGE - 100 : CHANGE + 200].tolist(),
+        "curve": e[change - 100 : change + 200].tolist(),
     }
 
 
 def run(ctx: Context) -> Result:
-    jobs = [(g, s, seed) for s in SIGMAS for g in GAINS for seed in ctx.report_seeds]
+    change, after = ctx.pick((CHANGE, AFTER), (QUICK_CHANGE, QUICK_AFTER))
+    jobs = [(g, s, seed, change, after) for s in SIGMAS for g in GAINS for seed in ctx.report_seeds]
     runs = ctx.map(one, jobs, "explorations")
 
     def pick(g, s, key):
@@ -141,7 +145,7 @@ def run(ctx: Context) -> Result:
         )
     for g in GAINS:
         numbers[f"lag_g{g:g}"] = Number(
-            lag[(g, 1.0)]["median"], "steps", f"lag, Γ = {g:g}, σ = 1 px", (0, AFTER)
+            lag[(g, 1.0)]["median"], "steps", f"lag, Γ = {g:g}, σ = 1 px", (0, after)
         )
     criteria = [
         (
@@ -172,8 +176,8 @@ def run(ctx: Context) -> Result:
         CLAIM,
         scene="planar arm tip (m = n = 2), kinematic map",
         method=(
-            f"random walk of {STEP} rad steps, {CHANGE} steps then a 30° camera roll and "
-            f"{AFTER} more; Γ ∈ {list(GAINS)}, σ ∈ {list(SIGMAS)} px, "
+            f"random walk of {STEP} rad steps, {change} steps then a 30° camera roll and "
+            f"{after} more; Γ ∈ {list(GAINS)}, σ ∈ {list(SIGMAS)} px, "
             f"{len(ctx.report_seeds)} seeds each; a sweep, nothing tuned"
         ),
         criteria=criteria,

@@ -112,7 +112,7 @@ def one(method: str, seed: int, samples: int) -> dict:
 
 
 def run(ctx: Context) -> Result:
-    samples = ctx.pick(2000, 400)
+    samples = ctx.pick(2000, 1000)
     jobs = [(m, s, samples) for m in METHODS for s in ctx.report_seeds]
     runs = ctx.map(one, jobs, "explorations")
     by = {m: [r for r in runs if r["method"] == m] for m in METHODS}
@@ -197,7 +197,9 @@ def run(ctx: Context) -> Result:
     if not criteria[2][1]:
         why = (
             "The beam's Jacobian changes a lot within one unit's cell: between two poses "
-            f"the same unit wins it differs by {in_cell['median']:.2f} (median, relative), "
+            "the same unit wins it differs by "
+            + (f"{in_cell['median']:.2f}" if in_cell["median"] is not None else "(no such pair)")
+            + " (median, relative), "
             "and a unit fits one Jacobian to all of them, weighted by its neighbourhood. "
             "As the walk covers the box, each unit's statistics span more of its cell and "
             "its local error grows; Broyden's one Â follows the robot."

@@ -33,13 +33,14 @@ CLAIM = (
 )
 SIGMAS = (0.25, 1.0, 2.0)
 SCALE, STEP, STEPS, WARMUP = 20.0, 0.02, 1500, 300
+QUICK_STEPS = 700  # --quick (still the figure's 300 steps after the warm-up)
 B_EVERY, B_NOISE = 3, 2.0  # sensor b: every third step, twice the noise
 GAINS = (0.03, 0.1, 0.3, 1.0)
 UNDER = 4.0  # under-declared: σ / 4
 VARIANTS = ("broyden", "kalman", "kalman, under-declared")
 
 
-def one(variant: str, sigma: float, seed: int, gain: float = 0.3) -> dict:
+def one(variant: str, sigma: float, seed: int, gain: float = 0.3, steps: int = STEPS) -> dict:
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
@@ -54,7 +55,7 @@ def one(variant: str, sigma: float, seed: int, gain: float = 0.3) -> dict:
         est = estimation.build("kalman", A0, priors=PlanarScene.priors, noise=declared)
     last = [x0.copy(), x0.copy()]  # each sensor's pose at its last measurement
     errors, jumps, A_prev = [], [], np.array(est.jacobian)
-    for t, (_, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, STEPS)):
+    for t, (_, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, steps)):
         y = pm.features(x) / SCALE
         for i in (0, 1):
             if i == 1 and t % B_EVERY:
@@ -80,13 +81,16 @@ def one(variant: str, sigma: float, seed: int, gain: float = 0.3) -> dict:
 
 
 def run(ctx: Context) -> Result:
+    steps = ctx.pick(STEPS, QUICK_STEPS)
     gains = {}
     for sigma in SIGMAS:
-        jobs = [("broyden", sigma, s, g) for g in GAINS for s in ctx.tune_seeds]
+        jobs = [("broyden", sigma, s, g, steps) for g in GAINS for s in ctx.tune_seeds]
         runs = ctx.map(one, jobs, f"tuning Broyden at σ = {sigma:g}")
         score = {g: np.mean([r["error"] for r in runs if r["gain"] == g]) for g in GAINS}
         gains[sigma] = min(score, key=score.get)
-    jobs = [(v, sg, s, gains[sg]) for v in VARIANTS for sg in SIGMAS for s in ctx.report_seeds]
+    jobs = [
+        (v, sg, s, gains[sg], steps) for v in VARIANTS for sg in SIGMAS for s in ctx.report_seeds
+    ]
     runs = ctx.map(one, jobs, "runs")
 
     def stat(v, sg, key):
@@ -180,7 +184,7 @@ def run(ctx: Context) -> Result:
         CLAIM,
         scene="planar arm tip (m = n = 2), kinematic map, two asynchronous sensors",
         method=(
-            f"random walk of {STEP} rad × {STEPS} steps (error from step {WARMUP}); sensor "
+            f"random walk of {STEP} rad × {steps} steps (error from step {WARMUP}); sensor "
             f"a: u every step, σ; sensor b: v every {B_EVERY} steps, {B_NOISE:g}σ; Broyden's "
             f"Γ tuned per σ over {list(GAINS)} on seeds {list(ctx.tune_seeds)}; Kalman "
             f"untuned (library defaults); {len(ctx.report_seeds)} report seeds"
