@@ -345,7 +345,9 @@ class EstimatorService:
             "rejected_messages": dict(self.rejected),
             "errors": self.errors,
             "sim": self.ingest.lock.report(),
-            "snapshots": dict(self.snapshots),
+            # (on_trial: the snapshot restored at start is not trusted yet; a start
+            # that does not survive it moves it aside, sensorimotor.probation)
+            "snapshots": {**self.snapshots, "on_trial": bool(self.trial and self.trial.on_trial)},
             "overruns": self.ep.overruns,
             "oversized": self.ep.oversized,
         }

@@ -33,6 +33,11 @@ class Probation:
         self.clock = clock
         self._since: float | None = None
 
+    @property
+    def on_trial(self) -> bool:
+        """Whether the file restored by this start is not trusted yet."""
+        return self._since is not None
+
     def failed_before(self) -> bool:
         """Whether the last start that restored this file ended before trusting it."""
         return self.marker.exists()

@@ -44,7 +44,7 @@ REPLIES: dict[str, tuple[str, dict[str, tuple[tuple[str, ...], str]]]] = {
             "errors": ((I,), "faults of the loop's own work, each logged; it goes on"),
             "sim": ((O,), "the sim followed: boot, refused (by boot), handovers"),
             "roster": ((O,), "the sensors that are part of the stack, and strangers"),
-            "snapshots": ((O,), "saved, loaded, path"),
+            "snapshots": ((O,), "saved, loaded, path, on_trial"),
             "overruns": ((I,), "inputs dropped because the loop was behind"),
         },
     ),

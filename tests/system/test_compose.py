@@ -22,7 +22,7 @@ import pytest
 
 from sensorimotor.cli import compose_command
 from tests.conftest import free_port
-from tests.integration.conftest import ROOT, Procs
+from tests.integration.conftest import ROOT, Procs, wait_for
 from tests.integration.conftest import converged as wait_converged
 
 pytestmark = pytest.mark.system
@@ -292,6 +292,9 @@ def test_docker_kill_then_start_reloads_the_snapshot(stack):
     leaves it down (documented engine behaviour); starting it again reloads the
     snapshot and the loop converges.  (A SIGKILL loses what came after the last periodic
     snapshot, by design: the count compared is the one of a snapshot saved just before.)"""
+    # (a kill while the snapshot the last start restored is still on trial would move it
+    # aside, by design: the previous test restarted the estimator)
+    wait_for(lambda: not estimator(stack)["snapshots"]["on_trial"], 30, "the snapshot trusted")
     ok, saved = stack.bus.query("estimator/control?format=json", json.dumps({"op": "save"}))
     assert ok, saved
     before = saved["updates"]

@@ -23,10 +23,11 @@ def test_a_restore_that_ends_its_trial_is_trusted_and_one_that_does_not_is_seen(
     assert Probation(f).failed_before()
     clock.t = Probation.TRIAL - 0.1
     trial.tick()
-    assert trial.failed_before()
+    assert trial.failed_before() and trial.on_trial
     clock.t = Probation.TRIAL
     trial.tick()
     assert not trial.failed_before() and not Probation(f).failed_before()
+    assert not trial.on_trial
 
 
 def test_moved_aside_is_kept_under_a_new_name(tmp_path):
