@@ -651,7 +651,7 @@ def _client(a):
         bus = BusSettings(
             robot=a.robot,
             connect=[a.router],
-            connect_timeout=5.0,
+            connect_timeout=a.connect_timeout,
             zenoh_config=a.zenoh_config or "",
         )
         return open_session(bus)
@@ -1063,6 +1063,13 @@ def cmd_swap(a) -> int:
 def _bus_arguments(p) -> None:
     p.add_argument("--robot", default="robot", help="robot id")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", help="router endpoint")
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="seconds to wait for the router before saying there is no stack (default 5)",
+    )
     from sensorimotor.config import zenoh_config_argument
 
     zenoh_config_argument(p)

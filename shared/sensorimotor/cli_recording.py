@@ -134,7 +134,7 @@ def cmd_record(a) -> int:
             bus=BusSettings(
                 robot=a.robot,
                 connect=[a.router],
-                connect_timeout=5.0,
+                connect_timeout=a.connect_timeout,
                 zenoh_config=a.zenoh_config or "",
             ),
             path=str(out),

@@ -75,7 +75,7 @@ def test_echo_prints_each_message_decoded_and_hz_its_rate(sim):
 def test_with_no_stack_the_cli_says_so_in_one_line():
     nowhere = f"tcp/127.0.0.1:{free_port()}"
     for args in (["echo", "robot/state", "--count", "1"], ["target", "1,2"], ["status"]):
-        out = cli(None, *args, "--router", nowhere)
+        out = cli(None, *args, "--router", nowhere, "--connect-timeout", "1")
         assert out.returncode == 1
         assert "Traceback" not in out.stderr
         assert out.stderr.strip().count("\n") == 0 and f"no stack at {nowhere}" in out.stderr
