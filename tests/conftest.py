@@ -33,7 +33,21 @@ def pytest_runtest_makereport(item, call):
 def pytest_collection_modifyitems(config, items):
     """Every system test is slow.  Under pytest-xdist (``--dist loadgroup``), the tests
     that share a module-scoped fixture (one stack for the module) go to one worker
-    together, so that the stack starts once; the rest spread one test at a time."""
+    together, so that the stack starts once; the rest spread one test at a time.
+
+    The longest run first: the system tests (a module's chain of them takes minutes, on
+    one worker), then the other slow ones, then the rest, each in the order collected;
+    workers take tests in this order, and a long one taken last is a tail alone."""
+
+    def rank(item) -> int:
+        if item.get_closest_marker("system"):
+            return 0
+        slow = item.get_closest_marker("slow")
+        if slow is not None:
+            return 0 if "minutes" in slow.args else 1  # @pytest.mark.slow("minutes")
+        return 2
+
+    items.sort(key=rank)
     for item in items:
         if item.get_closest_marker("system"):
             item.add_marker(pytest.mark.slow)

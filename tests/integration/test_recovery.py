@@ -62,6 +62,7 @@ def _pinned_beam(probe_after: int) -> Loop:
     return loop
 
 
+@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
 def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
     """How soon it gets out is chaotic: a 0.6% pull-back of one step at the reach sphere
     (the position interface's step bound) moved probe_after = 10 from 0.003 e₀ at 400

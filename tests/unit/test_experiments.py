@@ -67,7 +67,7 @@ def test_the_planar_map_is_the_scene_tracker_geometry():
         PlanarMap(11)
 
 
-@pytest.mark.slow
+@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
 def test_the_quick_run_produces_every_figure_and_number(tmp_path):
     """The CI run: every claim's PNG and JSON, every number within its stated bound,
     and the page listing them all.  The claims whose answer is exact (the laws' and the
