@@ -62,18 +62,18 @@ def _pinned_beam(probe_after: int) -> Loop:
     return loop
 
 
-@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
-def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner():
+@pytest.mark.parametrize("probe_after", [0, 5, 10, 20])
+def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner(probe_after):
     """How soon it gets out is chaotic: a 0.6% pull-back of one step at the reach sphere
     (the position interface's step bound) moved probe_after = 10 from 0.003 e₀ at 400
     steps to 0.57 e₀, and 0.0 at 800; 5 and 20 are out by 200.  So: out within 800 for
-    each, and never without probing."""
-    with _pinned_beam(probe_after=0) as stuck:  # never probes: pinned for good
-        errors = stuck.run(400)
-        assert errors[-1] > 0.5 * stuck.servo.e0_norm
-        assert "pitch" in stuck.servo.report()["at_bounds"]
-    for probe_after in (5, 10, 20):
-        with _pinned_beam(probe_after=probe_after) as loop:
+    each, and never without probing (probe_after = 0: never probes, pinned for good)."""
+    with _pinned_beam(probe_after=probe_after) as loop:
+        if probe_after == 0:
+            errors = loop.run(400)
+            assert errors[-1] > 0.5 * loop.servo.e0_norm
+            assert "pitch" in loop.servo.report()["at_bounds"]
+        else:
             errors = loop.run(800)
             assert errors[-1] <= 0.05 * loop.servo.e0_norm, probe_after
             assert loop.servo.counts["probes"] >= 1

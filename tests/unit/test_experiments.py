@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -67,34 +68,43 @@ def test_the_planar_map_is_the_scene_tracker_geometry():
         PlanarMap(11)
 
 
-@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
-def test_the_quick_run_produces_every_figure_and_number(tmp_path):
-    """The CI run: every claim's PNG and JSON, every number within its stated bound,
-    and the page listing them all.  The claims whose answer is exact (the laws' and the
+#: Every claim's number, in the runner's order: the quick run is one test a claim, so
+#: that the claims spread over the test workers (run as one, it was the suite's tail).
+NUMBERS = [importlib.import_module(f"experiments.{name}").NUMBER for name in runner.CLAIMS]
+
+
+def test_the_quick_run_covers_every_claim():
+    assert NUMBERS == list(range(1, 11))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("number", NUMBERS)
+def test_the_quick_run_produces_every_figure_and_number(tmp_path, number):
+    """The CI run, a claim at a time: its PNG and JSON, every number within its stated
+    bound, and the page listing it.  The claims whose answer is exact (the laws' and the
     secant condition's) must hold even on 2 seeds."""
     out = tmp_path / "quick"
+    args = ["--quick", "--check", "--only", str(number), "--workers", "1", "--out", str(out)]
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments", "--quick", "--check", "--out", str(out)],
+        [sys.executable, "-m", "experiments", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=900,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert runner.check(out, list(range(1, 11))) == []
-    results = {}
-    for p in out.glob("*.json"):
-        d = json.loads(p.read_text())
-        results[d["number"]] = d
-        assert d["quick"] is True and d["seconds"] > 0
-    assert sorted(results) == list(range(1, 11))
-    assert results[2]["verdict"] == "holds"
-    assert results[3]["verdict"] == "holds"
-    assert results[1]["criteria"][0]["met"]  # inside the box, the law reaches its target
+    assert runner.check(out, [number]) == []
+    (path,) = out.glob("*.json")
+    d = json.loads(path.read_text())
+    assert d["number"] == number
+    assert d["quick"] is True and d["seconds"] > 0
+    if number in (2, 3):
+        assert d["verdict"] == "holds"
+    if number == 1:
+        assert d["criteria"][0]["met"]  # inside the box, the law reaches its target
     page = (out / "results.md").read_text()
-    for d in results.values():
-        assert f"]({d['figure']})" in page or f"(./{d['figure']})" in page
-        assert f"## {d['number']}. " in page
+    assert f"]({d['figure']})" in page or f"(./{d['figure']})" in page
+    assert f"## {d['number']}. " in page
 
 
 def test_the_results_page_is_what_the_json_says():
