@@ -329,44 +329,60 @@ def test_replay_is_the_live_estimators_code_fed_what_the_recorder_heard(tmp_path
         replay.replay_method(c, live, "newton")
 
 
+def _with_live(c, path, published, altered=None, token_after=None, events=()):
+    """Recording ``c`` again at ``path``, with the live estimator's sampled state (its
+    settings and ``events``) and its ``published`` Jacobians (the one at index
+    ``altered`` off by 1e-6); the tracker's token heard after its ``token_after``-th
+    features message instead of first (None: where it was)."""
+    rec = recorder.open_recording(path, {"robot": "r", "scene": "planar"}, mcapfile.Rotation())
+    features = 0
+    for r in c.records:
+        if r.topic == "alive/tracker":
+            if token_after is None:
+                rec.alive("tracker", True, r.log_ns)
+        elif r.topic in ("sim/jacobian", "sensors/tracker/info"):
+            rec.reply(r.topic, r.data, r.log_ns)
+        elif not r.topic.startswith("view/"):
+            rec.message(r.topic, r.data, r.log_ns)
+            features += r.topic == "sensors/tracker/features"
+            if token_after is not None and features == token_after:
+                rec.alive("tracker", True, r.log_ns + 1)
+                token_after = None
+    state = {
+        "scene": "planar",
+        "settings": {"method": "kalman", "announced_only": True},
+        "events": list(events),
+    }
+    rec.reply("estimator/state", messages.reply_payload(state, None), 5)
+    end = c.records[-1].log_ns
+    ordered = sorted(published.items(), key=lambda kv: kv[0][1])
+    for i, ((updates, t), (seq, J)) in enumerate(ordered):
+        J = J + (1e-6 if i == altered else 0.0)
+        payload = messages.encode(
+            "jacobian",
+            t=t,
+            seq=i + 1,
+            source="estimator",
+            method="kalman",
+            features=["u1", "v1"],
+            names=["q1", "q2"],
+            jacobian=J,
+            updates=updates,
+            state_seq=seq,
+        )
+        rec.message("estimator/jacobian", payload, end + i)
+    rec.close()
+    return mcapfile.read(path)
+
+
 def test_replay_compares_with_the_published_jacobians_and_finds_a_difference(tmp_path):
     """Published Jacobians that are what the live code made match the replay to 0; one
     altered by 1e-6 is found, by exactly that much."""
     path, _ = _synthetic(tmp_path)
     c = mcapfile.read(path)
     _, published = _by_hand(c)
-    for altered in (False, True):
-        rec = recorder.open_recording(
-            tmp_path / f"l{altered}.mcap", {"robot": "r", "scene": "planar"}, mcapfile.Rotation()
-        )
-        for r in c.records:
-            if r.topic == "alive/tracker":
-                rec.alive("tracker", True, r.log_ns)
-            elif r.topic in ("sim/jacobian", "sensors/tracker/info"):
-                rec.reply(r.topic, r.data, r.log_ns)
-            elif not r.topic.startswith("view/"):
-                rec.message(r.topic, r.data, r.log_ns)
-        state = {"scene": "planar", "settings": {"method": "kalman", "announced_only": True}}
-        rec.reply("estimator/state", messages.reply_payload(state, None), 5)
-        end = c.records[-1].log_ns
-        ordered = sorted(published.items(), key=lambda kv: kv[0][1])
-        for i, ((updates, t), (seq, J)) in enumerate(ordered):
-            J = J + (1e-6 if altered and i == 40 else 0.0)
-            payload = messages.encode(
-                "jacobian",
-                t=t,
-                seq=i + 1,
-                source="estimator",
-                method="kalman",
-                features=["u1", "v1"],
-                names=["q1", "q2"],
-                jacobian=J,
-                updates=updates,
-                state_seq=seq,
-            )
-            rec.message("estimator/jacobian", payload, end + i)
-        rec.close()
-        c2 = mcapfile.read(tmp_path / f"l{altered}.mcap")
+    for altered in (None, 40):
+        c2 = _with_live(c, tmp_path / f"l{altered}.mcap", published, altered)
         live = replay.live_of(c2)
         assert live.method == "kalman" and live.start_seq == 0 and live.first_updates == 0
         out = replay.replay_method(c2, live, "kalman")
@@ -375,6 +391,26 @@ def test_replay_compares_with_the_published_jacobians_and_finds_a_difference(tmp
             assert out.live_match == pytest.approx(1e-6, rel=1e-6)
         else:
             assert out.live_match == 0.0
+
+
+def test_a_token_the_recorder_heard_late_still_replays_to_the_live_estimator(tmp_path):
+    """The live estimator had the tracker's token and info before its first features;
+    the recorder heard the token only after its fifth (liveliness and samples are two
+    subscriptions, in no common order).  The info event says the live estimator had
+    it, so it was alive: the replay takes all five, as it did, and matches it to 0
+    (it once refused them as unannounced, and every update after was shifted)."""
+    path, _ = _synthetic(tmp_path)
+    c = mcapfile.read(path)
+    _, published = _by_hand(c)
+    informed = {"event": "sensor-informed", "sensor": "tracker", "t": None}
+    events = [{**informed, "why": "info answered", "messages": 0, "after_seq": None}]
+    c2 = _with_live(c, tmp_path / "late.mcap", published, token_after=5, events=events)
+    live = replay.live_of(c2)
+    assert live.informed == {"tracker": [-1]}
+    out = replay.replay_method(c2, live, "kalman")
+    assert out.statuses.get("unannounced", 0) == 0, out.statuses
+    assert out.live_compared == len(published) > 200, out.live_note
+    assert out.live_match == 0.0
 
 
 def test_a_recording_never_writes_over_a_file(tmp_path):

@@ -232,6 +232,14 @@ def replay_method(
             due = state_seq > pending[sensor][0]
         if due:
             pending[sensor].pop(0)
+            # the live estimator asks for an info only once it has the sensor's token:
+            # it was alive then, even where the recorder heard the token after this
+            # message (liveliness and samples are two subscriptions, in no common order;
+            # one message taken live and refused here as unannounced shifted every
+            # update after it)
+            tr = ingest.fusion.sensors.get(sensor)
+            if tr is None or not tr.alive:
+                ingest.alive(sensor, True)
             ingest.info(sensor, infos[sensor])
 
     for r in contents.records:
