@@ -35,9 +35,9 @@ def pytest_collection_modifyitems(config, items):
     that share a module-scoped fixture (one stack for the module) go to one worker
     together, so that the stack starts once; the rest spread one test at a time.
 
-    The longest run first: the system tests (a module's chain of them takes minutes, on
-    one worker), then the other slow ones, then the rest, each in the order collected;
-    workers take tests in this order, and a long one taken last is a tail alone."""
+    The system tests all go to one worker, and first (their chain takes minutes); then
+    the other long ones, the slow, and the rest, each in the order collected: workers
+    take tests in this order, and a long one taken last is a tail alone."""
 
     def rank(item) -> int:
         if item.get_closest_marker("system"):
@@ -50,7 +50,11 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=rank)
     for item in items:
         if item.get_closest_marker("system"):
+            # one worker runs them all, one compose stack at a time: three realtime stacks
+            # at once took most of both cores, and the realtime tests beside them failed
             item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group("system"))
+            continue
         defs = getattr(item, "_fixtureinfo", None)
         scopes = {d.scope for ds in defs.name2fixturedefs.values() for d in ds} if defs else set()
         if "module" in scopes:
