@@ -37,6 +37,7 @@ def cli(procs, *args, timeout=120):
     )
 
 
+@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
 def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path):
     first = tmp_path / "run.mcap"
     procs.start("recorder", "--scene", "planar", "--folder", str(tmp_path), "--path", str(first))

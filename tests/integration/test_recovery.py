@@ -62,6 +62,7 @@ def _pinned_beam(probe_after: int) -> Loop:
     return loop
 
 
+@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
 @pytest.mark.parametrize("probe_after", [0, 5, 10, 20])
 def test_probing_inwards_gets_a_wrong_signed_column_out_of_a_workspace_corner(probe_after):
     """How soon it gets out is chaotic: a 0.6% pull-back of one step at the reach sphere

@@ -77,7 +77,7 @@ def test_the_quick_run_covers_every_claim():
     assert NUMBERS == list(range(1, 11))
 
 
-@pytest.mark.slow
+@pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
 @pytest.mark.parametrize("number", NUMBERS)
 def test_the_quick_run_produces_every_figure_and_number(tmp_path, number):
     """The CI run, a claim at a time: its PNG and JSON, every number within its stated
