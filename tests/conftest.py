@@ -44,8 +44,8 @@ def pytest_collection_modifyitems(config, items):
             return 0
         slow = item.get_closest_marker("slow")
         if slow is not None:
-            return 0 if "minutes" in slow.args else 1  # @pytest.mark.slow("minutes")
-        return 2
+            return 1 if "minutes" in slow.args else 2  # @pytest.mark.slow("minutes")
+        return 3
 
     items.sort(key=rank)
     for item in items:
