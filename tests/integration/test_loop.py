@@ -122,9 +122,11 @@ def test_ultrasound_reaches_the_default_and_a_json_target(procs):
     # sim applies the latest command of each period: the jog must outlast the
     # controller's own commands in some of them, so it is repeated until μ is lost.  A
     # whole 5 mm each: 1 mm jogs walked the probe to the slice's edge, where the last
-    # pose with every feature measured was itself about to lose μ.)
+    # pose with every feature measured was itself about to lose μ.  The retries get
+    # 30 s: on a machine whose cores the parallel suite fills, the controller's commands
+    # won every period for more than 10 s.)
     jog = np.array([0.0, 0.005, 0.0, 0.0, 0.0, 0.0])
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 30.0
     while "out of the slice" not in (state(procs)["reason"] or ""):
         assert time.monotonic() < deadline, "the jog never took the inclusion out of view"
         procs.client.put(
