@@ -79,6 +79,35 @@ def port() -> int:
     return free_port()
 
 
+@pytest.fixture(scope="session")
+def secrets(tmp_path_factory):
+    """The secure profile's files (deploy/secure/make-secrets.sh), made once a run and
+    read by every test worker, integration and system alike (4.5 CPU-seconds each time
+    they are made): under pytest-xdist in the folder above the workers' own, under a
+    lock."""
+    import fcntl
+    import subprocess
+
+    from sensorimotor.transport.local import ROOT
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # (shared by the workers of this run)
+    out = root / "secrets"
+    with open(root / "secrets.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # (released when the file closes)
+        if not (out / ".made").exists():
+            done = subprocess.run(
+                [str(ROOT / "deploy" / "secure" / "make-secrets.sh"), str(out)],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            assert done.returncode == 0, done.stderr
+            (out / ".made").touch()
+    return out
+
+
 def pytest_addoption(parser):
     parser.addoption(
         "--timings",

@@ -53,11 +53,9 @@ class Secure(Stack):
 
 
 @pytest.fixture(scope="module")
-def secure(tmp_path_factory):
+def secure(secrets):
     client = engine()
     _image(client)
-    secrets = tmp_path_factory.mktemp("secrets")
-    _secrets(secrets)
     with running(Secure(client, secrets)) as s:
         yield s
 
