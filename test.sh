@@ -59,9 +59,11 @@ echo "test.sh: ruff" >&2
 .venv/bin/ruff format --check .
 
 # In parallel: pytest-xdist workers, each with its own block of ports (tests/conftest.py);
-# tests sharing a module's stack stay on one worker (--dist loadgroup).  Most of a stack's
-# time is waiting, so twice as many workers as cores keeps the cores busy.  Arguments
-# after these win: ./test.sh -n 0 runs in this process alone.
-WORKERS=${SENSORIMOTOR_TEST_WORKERS:-$(( $(nproc) * 2 ))}
+# tests sharing a module's stack stay on one worker (--dist loadgroup).  A worker a core:
+# a stack keeps about one core busy (its processes' start-up, its realtime loops, the
+# camera's CPU rendering), and at twice as many workers the cameras fell behind their
+# rates and realtime tests failed (2 of 4 clean-clone runs).  Arguments after these win:
+# ./test.sh -n 0 runs in this process alone.
+WORKERS=${SENSORIMOTOR_TEST_WORKERS:-$(nproc)}
 echo "test.sh: pytest, $WORKERS workers" >&2
 exec .venv/bin/python -m pytest -n "$WORKERS" --dist loadgroup "$@"
