@@ -307,6 +307,7 @@ class EstimatorService:
                 updates=f.updates,
                 unknown=f.unknown_columns(),
                 state_seq=next(reversed(f.states)) if f.states else None,
+                sample_seq=f.sample_seq,
                 boot=self.ingest.lock.boot,
             )
         )

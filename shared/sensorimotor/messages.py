@@ -228,6 +228,9 @@ SCHEMAS: dict[str, dict[str, Callable]] = {
         # seq of the newest robot state the estimator had (absent: none yet); a replay
         # starts where the live estimator did
         "state_seq": _optional(_int),
+        # state_seq of the sample behind update number ``updates`` (absent: none yet):
+        # where a replay's inputs and the live estimator's part
+        "sample_seq": _optional(_int),
         "boot": _optional(_boot),  # the sim the estimator follows
     },
 }

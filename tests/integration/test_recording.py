@@ -5,6 +5,7 @@ estimator's own Jacobians, and draws its report."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import subprocess
@@ -35,6 +36,15 @@ def cli(procs, *args, timeout=120):
         text=True,
         timeout=timeout,
     )
+
+
+def _gaps(contents, topic):
+    """(seq before, seq after) of each jump of more than one in a topic's state seqs."""
+    from sensorimotor.recording.replay import _features_seq, _state_seq
+
+    of = _state_seq if topic == "robot/state" else _features_seq
+    seqs = [of(r.data) for r in contents.records if r.topic == topic]
+    return [(a, b) for a, b in itertools.pairwise(seqs) if b > a + 1][:20]
 
 
 @pytest.mark.slow("minutes")  # (run first: a long test taken last is a tail)
@@ -77,7 +87,9 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     assert ok and stopped["files"] == [str(first), str(tmp_path / "run_0001.mcap")], stopped
     # (what the live estimator counted so far, for a replay that does not match)
     ok, est = procs.query("estimator/state?format=json")
-    counted = {k: est.get(k) for k in ("sensors", "updates", "waiting", "events")}
+    counted = {k: est.get(k) for k in ("sensors", "updates", "waiting", "overruns", "events")}
+    ok, rec = control(procs, op="status")
+    counted["recorder_overruns"] = rec.get("overruns")
 
     # what it holds: every stream, its views, the sampled truth and states
     info = mcapfile.info(first)
@@ -106,20 +118,32 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     live = replay.live_of(contents)
     assert live.method == "kalman" and live.first_updates == 0
     res = replay.replay_method(contents, live, "kalman")
-    why = {
-        "replay": res.summary(),
-        "replayed": {k: s.counts for k, s in res.fusion.sensors.items()},
-        "live": counted,
-    }
-    assert res.live_compared >= 200, why
-    assert res.live_match is not None and res.live_match <= 1e-9, why
+    why = json.dumps(  # (a string: pytest shortens a dict to a line)
+        {
+            "recording": str(first),
+            "replay": res.summary(),
+            "replayed": {k: s.counts for k, s in res.fusion.sensors.items()},
+            "replayed_events": list(res.fusion.events)[-20:],
+            "state_gaps": _gaps(contents, "robot/state"),
+            "features_gaps": _gaps(contents, "sensors/tracker/features"),
+            "live": counted,
+        },
+        default=str,
+    )
+    # (where a message one of the two did not have parts their inputs, the replay says
+    # so and compares up to there: under load, a congested link or a full queue may
+    # lose one; a mismatch with no such reason is a replay that is not the estimator)
+    parted = res.live_inputs_parted
+    assert res.live_compared >= (200 if parted is None else 20), why
+    assert res.live_match is not None and res.live_match <= replay.LIVE_TOLERANCE, why
     assert res.updates >= 250 and res.errors
 
     out = cli(None, "replay", str(first), "--method", "kalman,broyden", "--json")
     assert out.returncode == 0, out.stderr
     table = json.loads(out.stdout)
     assert [r["method"] for r in table["results"]] == ["kalman", "broyden"]
-    assert table["results"][0]["live_match"] <= 1e-9
+    assert table["results"][0]["live_match"] <= replay.LIVE_TOLERANCE
+    assert table["results"][0]["live_inputs_parted"] == parted
     out = cli(None, "report", str(first), "-o", str(tmp_path / "report"))
     assert out.returncode == 0, out.stderr
     for name in ("index.html", "error.png", "action.png", "jacobian.png", "nis.png"):

@@ -175,7 +175,9 @@ def test_the_recording_of_the_run_so_far_opens_and_replays_to_the_live_estimator
     contents = mcapfile.read(path)
     live = replay.live_of(contents)
     res = replay.replay_method(contents, live, live.method)
-    assert res.live_compared >= 100 and res.live_match <= 1e-9, res.summary()
+    enough = 100 if res.live_inputs_parted is None else 20  # (see test_recording.py)
+    why = json.dumps(res.summary(), default=str)
+    assert res.live_compared >= enough and res.live_match <= replay.LIVE_TOLERANCE, why
     from sensorimotor.recording import report
 
     out = report.write(path, stack.recordings / "report", ["broyden"])

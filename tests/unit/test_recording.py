@@ -296,7 +296,7 @@ def _by_hand(c, method="kalman"):
     now = [0.0]
     f = Fusion("planar", method, announced_only=True, clock=lambda: now[0])
     ing = Ingest(f, Keys("r"))
-    published = {}  # (updates, t) → (state seq, Â)
+    published = {}  # (updates, t) → (state seq, Â, the state seq of update's sample)
     for r in c.records:
         now[0] = r.log_ns / 1e9
         if r.topic == "robot/state":
@@ -310,7 +310,7 @@ def _by_hand(c, method="kalman"):
         else:
             continue
         if f.t is not None:
-            published[(f.updates, f.t)] = (next(reversed(f.states)), f.jacobian())
+            published[(f.updates, f.t)] = (next(reversed(f.states)), f.jacobian(), f.sample_seq)
     return f, published
 
 
@@ -329,11 +329,12 @@ def test_replay_is_the_live_estimators_code_fed_what_the_recorder_heard(tmp_path
         replay.replay_method(c, live, "newton")
 
 
-def _with_live(c, path, published, altered=None, token_after=None, events=()):
+def _with_live(c, path, published, altered=None, token_after=None, events=(), lost=None):
     """Recording ``c`` again at ``path``, with the live estimator's sampled state (its
     settings and ``events``) and its ``published`` Jacobians (the one at index
     ``altered`` off by 1e-6); the tracker's token heard after its ``token_after``-th
-    features message instead of first (None: where it was)."""
+    features message instead of first (None: where it was); its ``lost``-th features
+    message not heard (None: every one)."""
     rec = recorder.open_recording(path, {"robot": "r", "scene": "planar"}, mcapfile.Rotation())
     features = 0
     for r in c.records:
@@ -343,8 +344,10 @@ def _with_live(c, path, published, altered=None, token_after=None, events=()):
         elif r.topic in ("sim/jacobian", "sensors/tracker/info"):
             rec.reply(r.topic, r.data, r.log_ns)
         elif not r.topic.startswith("view/"):
-            rec.message(r.topic, r.data, r.log_ns)
             features += r.topic == "sensors/tracker/features"
+            if r.topic == "sensors/tracker/features" and features == lost:
+                continue
+            rec.message(r.topic, r.data, r.log_ns)
             if token_after is not None and features == token_after:
                 rec.alive("tracker", True, r.log_ns + 1)
                 token_after = None
@@ -356,7 +359,7 @@ def _with_live(c, path, published, altered=None, token_after=None, events=()):
     rec.reply("estimator/state", messages.reply_payload(state, None), 5)
     end = c.records[-1].log_ns
     ordered = sorted(published.items(), key=lambda kv: kv[0][1])
-    for i, ((updates, t), (seq, J)) in enumerate(ordered):
+    for i, ((updates, t), (seq, J, sample)) in enumerate(ordered):
         J = J + (1e-6 if i == altered else 0.0)
         payload = messages.encode(
             "jacobian",
@@ -369,6 +372,7 @@ def _with_live(c, path, published, altered=None, token_after=None, events=()):
             jacobian=J,
             updates=updates,
             state_seq=seq,
+            sample_seq=sample,
         )
         rec.message("estimator/jacobian", payload, end + i)
     rec.close()
@@ -411,6 +415,28 @@ def test_a_token_the_recorder_heard_late_still_replays_to_the_live_estimator(tmp
     assert out.statuses.get("unannounced", 0) == 0, out.statuses
     assert out.live_compared == len(published) > 200, out.live_note
     assert out.live_match == 0.0
+
+
+def test_a_message_the_recorder_lost_ends_the_comparison_where_the_inputs_part(tmp_path):
+    """The recorder missed the tracker's 50th features message (a congested link, a
+    full queue) that the live estimator had.  Its Jacobians match the replay's to 0 up
+    to the update that used it; there the replay says where, and of which states the two
+    samples were, and compares no further (it once reported a mismatch of 6.05 with no
+    reason given)."""
+    path, _ = _synthetic(tmp_path)
+    c = mcapfile.read(path)
+    _, published = _by_hand(c)
+    c2 = _with_live(c, tmp_path / "lost.mcap", published, lost=50)
+    out = replay.replay_method(c2, replay.live_of(c2), "kalman")
+    # (the first message is recorded, the next ones update: the 50th, of state 49, makes
+    # update 49 live; in the replay, update 49 is the 51st's, of state 50)
+    assert out.live_inputs_parted == {"updates": 49, "live": 49, "replay": 50}, out.live_note
+    assert "compared up to update 49" in out.live_note
+    before = [k for k in published if k[0] < 49]
+    assert out.live_compared == len(before) > 90 and out.live_match == 0.0
+    # nothing lost: nothing parts
+    c3 = _with_live(c, tmp_path / "all.mcap", published)
+    assert replay.replay_method(c3, replay.live_of(c3), "kalman").live_inputs_parted is None
 
 
 def test_a_recording_never_writes_over_a_file(tmp_path):

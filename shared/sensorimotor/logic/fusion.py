@@ -191,6 +191,10 @@ class Fusion:
         self.events: deque[dict[str, Any]] = deque(maxlen=200)
         self.waiting: deque[tuple[float, Features]] = deque()
         self.updates = 0
+        #: state_seq of the sample (whole-vector methods: the vector) behind the latest
+        #: update; estimator/jacobian carries it, so that a replay can tell where its
+        #: inputs and the live estimator's parted (a message one of them did not have)
+        self.sample_seq: int | None = None
         self.switches = 0
         self.inflations = 0
         self._set_features(self.scene.feature_set(), A0)
@@ -519,6 +523,7 @@ class Fusion:
         tr.counts["updates" if upd.status == "updated" else upd.status] += 1
         if upd.status == "updated":
             self.updates += 1
+            self.sample_seq = self._whole_state if est.whole_vector else fs.state_seq
         if upd.nis is not None:
             tr.nis = upd.nis
         if upd.inflated:
@@ -626,7 +631,7 @@ class Fusion:
             self.A0_source = "given"
         for s in self.sensors.values():
             s.x_last = None
-        self.updates = 0
+        self.updates, self.sample_seq = 0, None
         self._y_latest[:] = np.nan
         self._x_whole = None
         self._event("reset", None, "requested")

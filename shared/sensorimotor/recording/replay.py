@@ -13,7 +13,10 @@ reset, switch, load) are not on the bus; the comparison stops at the first publi
 Jacobian of another method or an update count that went back, and says so.  With
 several sensors, their messages' interleaving is the recorder's, which may differ from
 the estimator's by a message (the order of samples of one key is Zenoh's, the same for
-every subscriber).
+every subscriber).  A message one of the two did not have (a congested link, a full
+queue) parts their inputs: each Jacobian names the state of its latest update's sample
+(``sample_seq``), and the comparison stops at the first update whose samples differ,
+and says where (``live_inputs_parted``).
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ from sensorimotor.logic.ingest import Ingest
 from sensorimotor.messages import INPUT_ERRORS, decode, decode_any
 from sensorimotor.recording import mcapfile
 from sensorimotor.recording.views import jacobian_error
+
+#: A replay of the live method "is" the live estimator to this (max |ΔÂ|, feature units):
+#: the same inputs in the same order give the same floating-point operations.
+LIVE_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -111,6 +118,13 @@ class Result:
     live_match: float | None = None  # max |Â_replay − Â_live| over the compared
     live_compared: int = 0
     live_note: str | None = None
+    #: the first compared Jacobian further than LIVE_TOLERANCE from the live one: its
+    #: update count, sim time and max |difference| (None: none was)
+    live_parted: dict[str, float] | None = None
+    #: the first update whose sample (its state_seq) the live estimator and the replay
+    #: did not share: {"updates", "live", "replay"} (None: they shared every one, or the
+    #: recording does not say)
+    live_inputs_parted: dict[str, Any] | None = None
     seconds: float = 0.0  # wall time of this replay
     rejected: int = 0
     fusion: Any = None  # the replayed estimator, as the recording left it
@@ -130,6 +144,8 @@ class Result:
             "live_match": self.live_match,
             "live_compared": self.live_compared,
             "live_note": self.live_note,
+            "live_parted": self.live_parted,
+            "live_inputs_parted": self.live_inputs_parted,
             "seconds": self.seconds,
             "rejected": self.rejected,
         }
@@ -193,6 +209,8 @@ def replay_method(
     res = Result(method)
     mine: dict[tuple[int, float], np.ndarray] = {}  # (updates, t) → Â, replayed
     published: list[tuple[tuple[int, float], np.ndarray]] = []  # ... as the live one had it
+    samples: dict[int, int | None] = {}  # update count → the state_seq of its sample, replayed
+    live_samples: dict[int, int] = {}  # ... as the live estimator published it
     compare = method == live.method and live.first_updates in (0, None)
     if method == live.method and not compare:
         res.live_note = (
@@ -303,6 +321,8 @@ def replay_method(
                     continue
                 last_updates = updates
                 published.append(((updates, t), arrays.decode("jacobian", body["jacobian"])))
+                if isinstance(body.get("sample_seq"), int):
+                    live_samples.setdefault(updates, body["sample_seq"])
                 continue
             else:
                 continue
@@ -320,14 +340,40 @@ def replay_method(
         res.updates = fusion.updates
         if compare:
             mine[(fusion.updates, fusion.t or 0.0)] = J
+            samples.setdefault(fusion.updates, fusion.sample_seq)
     res.updates = fusion.updates
-    diffs = [
-        float(np.max(np.abs(mine[k] - A)))
+    # Where the inputs parted: the first update whose sample was another state's in the
+    # replay than live (a message lost to one of the two, by a congested link or a full
+    # queue).  From there on no replay is the live estimator: the comparison stops.
+    parted = next(
+        (u for u in sorted(live_samples) if u in samples and samples[u] != live_samples[u]),
+        None,
+    )
+    if parted is not None:
+        published = [(k, A) for k, A in published if k[0] < parted]
+        note = (
+            f"compared up to update {parted}: its sample was of state {live_samples[parted]} "
+            f"live, {samples[parted]} in the replay (a message one of the two did not have)"
+        )
+        res.live_note = f"{res.live_note}; {note}" if res.live_note else note
+        res.live_inputs_parted = {
+            "updates": parted,
+            "live": live_samples[parted],
+            "replay": samples[parted],
+        }
+    compared = [
+        (k, float(np.max(np.abs(mine[k] - A))))
         for k, A in published
         if k in mine and mine[k].shape == A.shape
     ]
+    diffs = [d for _, d in compared]
     if diffs:
         res.live_match, res.live_compared = max(diffs), len(diffs)
+        # where the two first parted: an input one of them had and the other did not
+        # (a message lost to a congested subscriber) shows here, not as a status
+        off = next(((k, d) for k, d in compared if d > LIVE_TOLERANCE), None)
+        if off is not None:
+            res.live_parted = {"updates": off[0][0], "t": off[0][1], "by": off[1]}
         if len(diffs) < len(published):
             missing = (
                 f"{len(published) - len(diffs)} of {len(published)} published Jacobians "
