@@ -209,10 +209,10 @@ def cmd_replay(a) -> int:
 
     try:
         contents = mcapfile.read_all(mcapfile.parts_of(a.path))
+        live = replay.live_of(contents)
     except (OSError, ValueError) as exc:
         print(f"sensorimotor replay: {exc}", file=sys.stderr)
         return 1
-    live = replay.live_of(contents)
     methods = _methods(a.method, live.method)
     times = [r.log_ns for r in contents.records]
     duration = (max(times) - min(times)) / 1e9 if times else 0.0

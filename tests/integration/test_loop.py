@@ -255,7 +255,7 @@ def test_sensorimotor_up_runs_the_whole_stack_and_ctrl_c_stops_it(port):
     assert up.returncode == 0, out
     assert "[up] stopped:" in out
     for name in ("sim", "camera", "estimator", "controller", "router"):
-        assert f"{name} (0)" in out or f"{name} (-2)" in out, out[-2000:]
+        assert f"{name} (0)" in out, out[-2000:]  # every one exited cleanly
 
 
 @pytest.mark.parametrize("method", ["distributed", "combined"])

@@ -439,6 +439,23 @@ def test_a_message_the_recorder_lost_ends_the_comparison_where_the_inputs_part(t
     assert replay.replay_method(c3, replay.live_of(c3), "kalman").live_inputs_parted is None
 
 
+def test_a_recording_that_names_no_scene_is_refused_not_read_as_the_beam(tmp_path):
+    """With no scene in its metadata and no sampled estimator/state, a replay cannot
+    know which scene's feature sets to build: it says so, naming ``scene`` (it once
+    took such a recording for the beam's)."""
+    path = tmp_path / "noscene.mcap"
+    rec = recorder.open_recording(path, {"robot": "r"}, mcapfile.Rotation())
+    rec.message("robot/state", _state(0, [0.3, 0.6]), 1)
+    rec.close()
+    with pytest.raises(ValueError, match="^scene: the recording names none"):
+        replay.live_of(mcapfile.read(path))
+    # a sampled estimator/state names it
+    rec = recorder.open_recording(tmp_path / "named.mcap", {"robot": "r"}, mcapfile.Rotation())
+    rec.reply("estimator/state", messages.reply_payload({"scene": "planar"}, None), 1)
+    rec.close()
+    assert replay.live_of(mcapfile.read(tmp_path / "named.mcap")).scene == "planar"
+
+
 def test_a_recording_never_writes_over_a_file(tmp_path):
     """A recorder restarted with the same path (``up --record``'s, after a crash) goes on
     in the next free part; the first file is left as it was."""

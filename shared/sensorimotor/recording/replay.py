@@ -62,15 +62,19 @@ class Live:
 
 
 def live_of(contents: mcapfile.Contents) -> Live:
-    """The scene, robot, and the live estimator's settings of a recording."""
+    """The scene, robot, and the live estimator's settings of a recording; ValueError
+    naming ``scene`` when it says of no scene."""
     meta = contents.metadata
-    live = Live(scene=meta.get("scene", "beam"), robot=meta.get("robot", "robot"))
+    live = Live(scene=meta.get("scene", ""), robot=meta.get("robot", "robot"))
     for r in contents.records:
         if r.topic == "estimator/state" and not live.settings:
             body = decode_any(r.data)
-            if isinstance(body, dict) and isinstance(body.get("settings"), dict):
+            if not isinstance(body, dict):
+                continue
+            if isinstance(body.get("scene"), str) and (body["scene"] or not live.scene):
+                live.scene = body["scene"]
+            if isinstance(body.get("settings"), dict):
                 live.settings = body["settings"]
-                live.scene = body.get("scene", live.scene)
         elif r.topic == "estimator/jacobian" and live.start_seq is None:
             try:
                 msg = decode("jacobian", r.data)
@@ -82,6 +86,11 @@ def live_of(contents: mcapfile.Contents) -> Live:
         if live.settings and live.start_seq is not None:
             break
     live.method = live.settings.get("method", live.method)
+    if not isinstance(live.scene, str) or not live.scene:
+        raise ValueError(
+            "scene: the recording names none (neither its metadata nor a sampled "
+            "estimator/state says which scene it is of)"
+        )
     seen, informed = set(), {}
     for r in contents.records:
         if r.topic != "estimator/state":
