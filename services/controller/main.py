@@ -115,7 +115,7 @@ class ControllerSettings:
     damping: float = _D["damping"]
     stale_after: float = _D["stale_after"]
     stale_periods: int = _D["stale_periods"]
-    announced_only: bool = True
+    announced_only: bool = _D["announced_only"]
     converged_fraction: float = _D["converged_fraction"]
     tolerance: list[float] | None = None
     stall_after: int = _D["stall_after"]

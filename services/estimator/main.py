@@ -63,6 +63,7 @@ BOUNDS = {
     "stale_after": (1e-2, 60.0),
     "pair_timeout": (1e-2, 60.0),
     "seq_window": (1, 1000),
+    "history": (16, 1_000_000),
     "heartbeat": (1e-2, 60.0),
     "snapshot_every": (0.1, 3600.0),
 }
@@ -90,6 +91,8 @@ class EstimatorSettings:
         Seconds a features message waits for its robot state.
     seq_window : int
         Robot states a sample's ``state_seq`` may lag the newest (it may lead by one).
+    history : int
+        Robot states kept for pairing (a sample of a state older than these is unpaired).
     announced_only : bool
         Use a sensor's features only once it holds its liveliness token and has
         answered its info query (a client that merely publishes on a sensor's key is
@@ -119,7 +122,8 @@ class EstimatorSettings:
     stale_after: float = _D["stale_after"]
     pair_timeout: float = _D["pair_timeout"]
     seq_window: int = _D["seq_window"]
-    announced_only: bool = True
+    announced_only: bool = _D["announced_only"]
+    history: int = _D["history"]
     heartbeat: float = _D["heartbeat"]
     snapshot: str = ""
     snapshot_every: float = _D["snapshot_every"]
@@ -150,6 +154,7 @@ class EstimatorService:
             settings.A0,
             stale_after=settings.stale_after,
             pair_timeout=settings.pair_timeout,
+            history=settings.history,
             seq_window=settings.seq_window,
             announced_only=settings.announced_only,
         )

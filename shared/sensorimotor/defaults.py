@@ -47,6 +47,9 @@ CONTROLLER = {
     "explore_wait": 10,  # actions between rounds of probes, for the estimate to catch up
     "lockstep_wait": 0.5,  # s to wait for features of the latest state (lockstep)
     "realtime_wait": 0.02,  # ... (realtime)
+    # a sensor's features count only once it holds its liveliness token (in process, with
+    # no bus, a Servo is built with False: a sensor that sends is a sensor)
+    "announced_only": True,
 }
 
 #: The estimator: :class:`~sensorimotor.logic.fusion.Fusion` and the estimator service.
@@ -56,6 +59,9 @@ ESTIMATOR = {
     "pair_timeout": 2.0,  # s a features message waits for its robot state
     "history": 4096,  # robot states kept for pairing
     "seq_window": 10,  # a sample's state_seq may lag the newest state by this many, lead by 1
+    # a sensor's features count only once it holds its liveliness token and has answered
+    # its info (in process, with no bus, a Fusion is built with False: sending is alive)
+    "announced_only": True,
     "heartbeat": 0.2,  # s between Jacobian publications while nothing updates (and no state)
     "snapshot_every": 5.0,  # s between snapshots
 }

@@ -155,11 +155,29 @@ def test_the_library_and_the_services_share_one_table_of_defaults():
         == (defaults.SIM["control_period"])
     )
     fusion = inspect.signature(Fusion).parameters
+    fields = {f.name for f in dataclasses.fields(Estimator)}
     for key, value in defaults.ESTIMATOR.items():
         if key in fusion:
             assert fusion[key].default == value, key
-        if hasattr(Estimator(), key):
-            assert getattr(Estimator(), key) == value, key
+        # every one is a setting of the service (history once was not: neither a file
+        # nor the environment could set it)
+        assert key in fields and getattr(Estimator(), key) == value, key
+
+
+def test_the_estimators_history_is_a_setting_that_reaches_its_fusion(monkeypatch):
+    """``history`` (robot states kept for pairing) is set from the environment as every
+    other setting is, reaches the service's Fusion, and is checked, naming itself."""
+    from services.estimator.main import EstimatorService, parse
+
+    for var in [v for v in __import__("os").environ if v.startswith("SENSORIMOTOR_")]:
+        monkeypatch.delenv(var)
+    monkeypatch.setenv("SENSORIMOTOR_HISTORY", "512")
+    settings = parse([])
+    assert settings.history == 512
+    assert EstimatorService(settings, session=None).fusion.history == 512
+    monkeypatch.setenv("SENSORIMOTOR_HISTORY", "3")
+    with pytest.raises(ValueError, match="^history"):
+        parse([])
 
 
 def test_the_log_level_comes_from_the_flag_else_the_environment_and_is_checked():

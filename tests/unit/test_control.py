@@ -125,7 +125,7 @@ def test_the_servo_says_when_its_jacobian_is_near_singular():
     from sensorimotor.logic.servo import Servo
     from sensorimotor.messages import Features
 
-    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0)
+    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0, announced_only=False)
     names = servo.features
     servo.on_features(Features("tracker", 0.0, 1, names, np.array([10.0, 10.0]), np.ones(2), ""))
     servo.on_state([0.0, 0.0], [-1.0, -1.0], [1.0, 1.0])
@@ -196,7 +196,7 @@ def test_the_servo_holds_a_pinned_coordinate_and_says_so():
     from sensorimotor.logic.servo import Servo
     from sensorimotor.messages import Features
 
-    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0)
+    servo = Servo("planar", target=[0.0, 0.0], clock=lambda: 0.0, announced_only=False)
     y = np.array([8.0, -4.0])  # within the saturation (20 px × 1)
     servo.on_features(Features("tracker", 0.0, 1, servo.features, y, np.ones(2), ""))
     A = np.array([[10.0, 1.0], [2.0, 8.0]])

@@ -17,6 +17,13 @@ from sensorimotor.messages import Features, reply_payload
 from sensorimotor.scenes import BeamScene
 from sensorimotor.sensors import SensorSpec
 
+
+def in_process(*args, **kw) -> Fusion:
+    """A Fusion as the in-process loop builds one: with no bus there is no liveliness
+    and no info, and a sensor that sends is a sensor (announced_only=False)."""
+    return Fusion(*args, **{"announced_only": False, **kw})
+
+
 #: A linear "beam": y = A x (m = 2, n = 4), of the size of the real one's Jacobian.
 A_TRUE = np.array([[-250.0, 2.0, -10.0, 4.0], [5.0, 0.5, 2.0, -1.2]])
 
@@ -48,7 +55,7 @@ def test_asynchronous_sensors_are_paired_by_sim_time_not_arrival():
     its messages arriving before the robot states they belong to: the Kalman method
     learns A from crude A0, because each sensor's motion is taken over its own interval."""
     X = walk(400)
-    f = Fusion("beam", "kalman", clock=Clock())
+    f = in_process("beam", "kalman", clock=Clock())
     late = []  # θ messages in flight: (arrival step, message)
     for k, x in enumerate(X):
         seq = k + 1
@@ -71,7 +78,7 @@ def test_pairing_by_arrival_order_would_be_wrong():
     """The same late θ stream, paired with the latest robot state instead (what arrival
     order gives): the θ row comes out wrong.  This is what the fusion avoids."""
     X = walk(400)
-    f = Fusion("beam", "kalman", clock=Clock())
+    f = in_process("beam", "kalman", clock=Clock())
     for k, x in enumerate(X):
         seq = k + 1
         f.on_state(seq * 0.05, seq, x)
@@ -83,7 +90,7 @@ def test_pairing_by_arrival_order_would_be_wrong():
 
 
 def test_a_republished_state_is_not_a_restart_but_a_lower_seq_is():
-    f = Fusion("beam", "broyden", clock=Clock())
+    f = in_process("beam", "broyden", clock=Clock())
     seq = feed(f, "camera", walk(20), 1)
     f.on_state(0.0, seq - 1, np.zeros(4))  # lockstep re-publishes its last state
     assert not [e for e in f.events if e["event"] == "sim-restart"]
@@ -93,7 +100,7 @@ def test_a_republished_state_is_not_a_restart_but_a_lower_seq_is():
 
 def test_a_message_waits_for_its_state_and_expires():
     clock = Clock()
-    f = Fusion("beam", "broyden", pair_timeout=1.0, clock=clock)
+    f = in_process("beam", "broyden", pair_timeout=1.0, clock=clock)
     f.on_state(0.0, 1, np.zeros(4))
     assert f.on_features(sample("cam", 2, ["kappa", "theta"], [0, 0], [0.1, 0.1])) is None
     assert len(f.waiting) == 1
@@ -107,7 +114,7 @@ def test_a_message_waits_for_its_state_and_expires():
 
 def test_a_sample_is_taken_only_within_the_window_of_the_newest_state():
     clock = Clock()
-    f = Fusion("beam", "broyden", seq_window=5, clock=clock)
+    f = in_process("beam", "broyden", seq_window=5, clock=clock)
     for k in range(1, 21):
         f.on_state(0.05 * k, k, np.full(4, 1e-3 * k))
     cam = f._track("cam")
@@ -144,7 +151,7 @@ def test_announced_only_uses_a_sensor_once_it_is_alive_and_has_answered_its_info
 
 def test_two_live_sources_of_one_feature_are_reported_and_only_the_owner_is_used():
     clock = Clock()
-    f = Fusion("beam", "broyden", clock=clock)
+    f = in_process("beam", "broyden", clock=clock)
     for k in range(1, 4):
         f.on_state(0.05 * k, k, np.full(4, 1e-3 * k))
         f.on_features(sample("camera", k, ["kappa", "theta"], [0, 0], [0.1, 0.1]))
@@ -171,7 +178,7 @@ def test_a_whole_vector_is_of_one_state_whatever_order_its_sensors_arrive_in(met
     the ultrasound's): every vector observed pairs both rows with the x they were
     measured at, exactly.  (Rows of the latest messages paired θ(k) with x(k+1).)
     Then sensors of different rates, that share no state: vectors still form."""
-    f = Fusion("beam", method, clock=Clock())
+    f = in_process("beam", method, clock=Clock())
     seen = []
     observe = f.estimator.observe
 
@@ -206,7 +213,7 @@ def test_a_whole_vector_is_of_one_state_whatever_order_its_sensors_arrive_in(met
 
 def test_a_new_sensor_takes_over_when_the_owner_goes_and_is_not_differenced_with_it():
     clock = Clock()
-    f = Fusion("beam", "kalman", clock=clock)
+    f = in_process("beam", "kalman", clock=clock)
     X = walk(300)
     seq = feed(f, "camera", X[:150], 1)
     before = f.sensors["camera"].counts["updates"]
@@ -224,7 +231,7 @@ def test_a_new_sensor_takes_over_when_the_owner_goes_and_is_not_differenced_with
 
 def test_a_second_live_sensor_with_the_same_features_stands_by_until_the_owner_is_stale():
     clock = Clock()
-    f = Fusion("beam", "broyden", stale_after=1.0, clock=clock)
+    f = in_process("beam", "broyden", stale_after=1.0, clock=clock)
     f.on_state(0.0, 1, np.zeros(4))
     f.on_features(sample("camera", 1, ["kappa", "theta"], [0, 0], [0.1, 0.1]))
     assert (
@@ -240,7 +247,7 @@ def test_a_second_live_sensor_with_the_same_features_stands_by_until_the_owner_i
 
 
 def test_an_announced_recalibration_inflates_and_relearns():
-    f = Fusion("beam", "kalman", clock=Clock())
+    f = in_process("beam", "kalman", clock=Clock())
     X = walk(400)
     seq = feed(f, "camera", X[:200], 1)
     P = f.estimator.covariance_summary()[0]["trace"]
@@ -255,7 +262,7 @@ def test_an_announced_recalibration_inflates_and_relearns():
 
 @pytest.mark.parametrize("method", ["broyden", "gradient", "distributed", "combined", "parametric"])
 def test_switching_method_hands_over_the_jacobian(method):
-    f = Fusion("beam", "kalman", clock=Clock())
+    f = in_process("beam", "kalman", clock=Clock())
     X = walk(200)
     seq = feed(f, "camera", X, 1)
     A = f.jacobian()
@@ -266,7 +273,7 @@ def test_switching_method_hands_over_the_jacobian(method):
 
 
 def test_bad_methods_and_parameters_are_named():
-    f = Fusion("beam", "broyden")
+    f = in_process("beam", "broyden")
     with pytest.raises(ValueError, match="method"):
         f.switch("newton")
     with pytest.raises(ValueError, match="gian"):
@@ -275,19 +282,19 @@ def test_bad_methods_and_parameters_are_named():
     with pytest.raises(ValueError, match="x"):
         f.on_state(0.0, 1, [0.0, np.nan, 0.0, 0.0])
     with pytest.raises(ValueError, match="A0"):
-        Fusion("beam", A0=np.zeros((3, 3)))
+        in_process("beam", A0=np.zeros((3, 3)))
 
 
 def test_snapshot_round_trip_carries_on():
-    f = Fusion("beam", "kalman", clock=Clock())
+    f = in_process("beam", "kalman", clock=Clock())
     feed(f, "camera", walk(200), 1)
     snap = f.snapshot()
-    g = Fusion("beam", "broyden", clock=Clock())
+    g = in_process("beam", "broyden", clock=Clock())
     g.restore(msgpack_round_trip(snap))
     np.testing.assert_array_equal(g.jacobian(), f.jacobian())
     assert g.method == "kalman" and g.updates == f.updates
     with pytest.raises(ValueError, match="snapshot"):
-        Fusion("ultrasound").restore(snap)
+        in_process("ultrasound").restore(snap)
 
 
 def msgpack_round_trip(d):
@@ -309,7 +316,7 @@ EF = defaults.CONTROLLER["explore_fraction"]
 
 def servo(**kw):
     clock = Clock()
-    return Servo("beam", clock=clock, **kw), clock
+    return Servo("beam", clock=clock, **{"announced_only": False, **kw}), clock
 
 
 def test_the_action_is_the_motor_law_on_the_scaled_saturated_error():
@@ -746,7 +753,7 @@ def test_no_probe_when_converged_or_disabled():
 
 
 def test_a_reset_starts_from_the_a0_it_is_given_and_says_which():
-    f = Fusion("beam", "broyden")
+    f = in_process("beam", "broyden")
     out = f.reset("zeros")
     assert out["A0"] == [[0.0] * 4] * 2
     np.testing.assert_array_equal(f.jacobian(), np.zeros((2, 4)))
@@ -779,7 +786,7 @@ def test_every_fusion_path_that_forgets_works_for_every_method(method):
         f.on_state(0.0, 1, loop.scene.x_target.copy())  # seq went back: a sim restart
         assert f.events[-1]["event"] == "sim-restart"
         snap = f.snapshot()
-        again = Fusion("beam", method)
+        again = in_process("beam", method)
         again.restore(snap)
         np.testing.assert_allclose(again.jacobian(), f.jacobian())
         assert np.isfinite(loop.fusion.jacobian()).all() and loop.errors[-1] is not None
@@ -874,7 +881,7 @@ def test_the_excitation_record_tells_a_coordinate_never_moved_alone():
 
 
 def test_from_a_given_a0_its_zero_columns_are_unknown_until_excited():
-    f = Fusion("beam", "kalman")
+    f = in_process("beam", "kalman")
     assert f.A0_source == "scene" and f.unknown_columns() == []  # the scene's zeros: known
     out = f.reset("zeros")
     assert out["A0_source"] == "given" and f.unknown_columns() == ["px", "py", "pz", "pitch"]
@@ -1004,10 +1011,10 @@ def test_placing_the_units_puts_them_on_the_poses_visited_and_fits_each_region()
 
 
 def test_the_estimator_explores_only_with_units_to_place():
-    f = Fusion("beam", "kalman")
+    f = in_process("beam", "kalman")
     with pytest.raises(ValueError, match="op: explore places units; kalman has none"):
         f.explore("start")
-    f = Fusion("beam", "distributed")
+    f = in_process("beam", "distributed")
     with pytest.raises(ValueError, match='action: expected "start" or "finish"'):
         f.explore("begin")
     assert f.explore("start") == {"ok": True, "op": "explore", "action": "start"}
@@ -1015,7 +1022,7 @@ def test_the_estimator_explores_only_with_units_to_place():
 
 
 def test_a_switch_hands_over_what_was_learned_and_a_bad_snapshot_changes_nothing():
-    f = Fusion("beam", "broyden", A0="zeros")
+    f = in_process("beam", "broyden", A0="zeros")
     lo, hi = (np.asarray(b) for b in f.scene.priors.box)
     x = (lo + hi) / 2
     sigma = np.full(2, 0.01)

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensorimotor.logic.fusion import Fusion
 from sensorimotor.logic.loop import Loop, world_state
 from sensorimotor.logic.servo import Servo
 from sensorimotor.scenes import PlanarScene, make_scene
 from sensorimotor.scenes.planar import IMAGE, TIP, TIP_AND_ELBOW, project
 from sensorimotor.sensors import SensorSpec, make_sensor
+from tests.unit.test_fusion import in_process
 
 #: The pose whose pixels are the default targets.
 TARGET_POSE = np.array([0.65, 0.9])
@@ -65,7 +65,7 @@ def test_both_laws_servo_the_arm_to_the_target_pose(points):
 
 
 def test_the_estimator_takes_the_features_a_sensor_announces():
-    f = Fusion("planar", "broyden")
+    f = in_process("planar", "broyden")
     assert f.features == ["u1", "v1"]
     learned = f.jacobian() + 1.0  # as if the tip's rows had been learned
     f.estimator._A[:] = learned / f.fscale[:, None]

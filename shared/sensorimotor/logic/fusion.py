@@ -168,7 +168,7 @@ class Fusion:
         pair_timeout: float = defaults.ESTIMATOR["pair_timeout"],
         history: int = defaults.ESTIMATOR["history"],
         seq_window: int = defaults.ESTIMATOR["seq_window"],
-        announced_only: bool = False,
+        announced_only: bool = defaults.ESTIMATOR["announced_only"],
         clock=time.monotonic,
     ):
         self.scene = scene_class(scene)

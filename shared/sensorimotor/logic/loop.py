@@ -71,11 +71,14 @@ class Loop:
         self.scene = make_scene(scene)
         self.sensors = []
         self.oracle = method == "oracle"
-        self.fusion = Fusion(scene, "broyden" if self.oracle else method, params, A0)
+        # (in process: no liveliness and no info; a sensor that sends is a sensor)
+        self.fusion = Fusion(
+            scene, "broyden" if self.oracle else method, params, A0, announced_only=False
+        )
         for i, s in enumerate(sensors):
             kind, spec, options = (s, SensorSpec(seed=i), {}) if isinstance(s, str) else s
             self._add(make_sensor(kind, scene, spec, **options))
-        self.servo = Servo(scene, **(servo or {}))
+        self.servo = Servo(scene, **{"announced_only": False, **(servo or {})})  # (in process)
         self.seq = 0
         self.errors: list[float | None] = []
         self.statuses: list[str] = []

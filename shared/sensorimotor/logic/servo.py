@@ -197,7 +197,7 @@ class Servo:
         damping: float = _D["damping"],
         stale_after: float = _D["stale_after"],
         stale_periods: int = _D["stale_periods"],
-        announced_only: bool = False,
+        announced_only: bool = defaults.CONTROLLER["announced_only"],
         converged_fraction: float = _D["converged_fraction"],
         tolerance=None,
         stall_after: int = _D["stall_after"],

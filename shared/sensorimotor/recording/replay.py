@@ -172,7 +172,7 @@ def _fusion(live: Live, method: str, params: dict[str, Any] | None, clock) -> Fu
         pair_timeout=s.get("pair_timeout", defaults.ESTIMATOR["pair_timeout"]),
         history=s.get("history", defaults.ESTIMATOR["history"]),
         seq_window=s.get("seq_window", defaults.ESTIMATOR["seq_window"]),
-        announced_only=bool(s.get("announced_only", True)),
+        announced_only=bool(s.get("announced_only", defaults.ESTIMATOR["announced_only"])),
         clock=clock,
     )
 
