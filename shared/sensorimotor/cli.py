@@ -34,6 +34,8 @@ import threading
 import time
 from pathlib import Path
 
+from sensorimotor import cli_bus
+
 #: The repository root when run from a checkout (services/ beside shared/), else None:
 #: an installed package has ``services`` importable on its own.
 ROOT = Path(__file__).resolve().parents[2]
@@ -642,42 +644,6 @@ class _Board:
 
 
 # ------------------------------------------------------------- bus commands
-def _client(a):
-    """A plain client session to the router (multicast scouting off)."""
-    from sensorimotor.config import BusSettings
-    from sensorimotor.transport.bus import open_session
-
-    try:
-        bus = BusSettings(
-            robot=a.robot,
-            connect=[a.router],
-            connect_timeout=a.connect_timeout,
-            zenoh_config=a.zenoh_config or "",
-        )
-        return open_session(bus)
-    except ValueError as exc:  # a bad --router or --zenoh-config: one line, exit 1
-        raise SystemExit(f"sensorimotor {a.command}: {exc}") from None
-
-
-def _query(session, key: str, payload: bytes | None = None, timeout: float = 5.0):
-    """(ok, body) of the first reply, JSON-decoded; (False, {"error": ...}) for none."""
-    import json
-
-    kwargs = {} if payload is None else {"payload": payload}
-    t0 = time.monotonic()
-    for r in session.get(key + "?format=json", timeout=timeout, **kwargs):
-        raw = (r.ok or r.err).payload.to_bytes()
-        try:
-            return r.ok is not None, json.loads(raw)
-        except ValueError:
-            return False, {"error": raw.decode(errors="replace")}
-    if time.monotonic() - t0 < timeout / 2:  # ended at once: nobody serves it to us
-        why = "nothing serves it, or the router's access control refused this identity"
-    else:
-        why = "is the stack up?"
-    return False, {"error": f"no reply from {key} ({why})"}
-
-
 def _floats(name: str, text: str, size: int | None = None) -> list[float]:
     from sensorimotor.config import float_list
 
@@ -698,7 +664,7 @@ def cmd_status(a) -> int:
 
     from sensorimotor.transport.bus import StopSignal
 
-    with _client(a) as session:
+    with cli_bus.client(a) as session:
         if a.watch is None:
             return _status(a, session)
         # Ctrl-C sets an event, checked between frames: a KeyboardInterrupt raised in the
@@ -745,9 +711,9 @@ def _status(a, session) -> int:
         for r in session.liveliness().get(k.all_alive, timeout=3.0)
         if r.ok is not None
     )
-    ok_c, ctl = _query(session, k.controller_state)
-    ok_e, est = _query(session, k.estimator_state)
-    ok_u, up = _query(session, k.up_state, timeout=1.0)  # only `sensorimotor up` answers
+    ok_c, ctl = cli_bus.query(session, k.controller_state)
+    ok_e, est = cli_bus.query(session, k.estimator_state)
+    ok_u, up = cli_bus.query(session, k.up_state, timeout=1.0)  # only `sensorimotor up` answers
     if a.json:
         out = {"alive": alive, "controller": ctl, "estimator": est, "up": up if ok_u else None}
         print(json.dumps(out, indent=2))
@@ -803,7 +769,7 @@ def _samples(a, key: str, seconds: float | None, count: int | None):
         except queue.Full:  # a reader too slow for the stream: drop, never block zenoh
             pass
 
-    with _client(a) as session:
+    with cli_bus.client(a) as session:
         sub = session.declare_subscriber(_bus_key(a, key), on_sample)
         try:
             end = None if seconds is None else time.monotonic() + seconds
@@ -896,8 +862,8 @@ def cmd_target(a) -> int:
     from sensorimotor.keys import Keys
 
     target = _floats("target", a.values)
-    with _client(a) as session:
-        ok, out = _query(
+    with cli_bus.client(a) as session:
+        ok, out = cli_bus.query(
             session, Keys(a.robot).controller_target, json.dumps({"target": target}).encode()
         )
     print(json.dumps(out))
@@ -914,9 +880,9 @@ def _adopt(a, sensor: str) -> int:
     keys = Keys(a.robot)
     body = json.dumps({"op": "adopt", "sensor": sensor}).encode()
     code = 0
-    with _client(a) as session:
+    with cli_bus.client(a) as session:
         for key in (keys.estimator_control, keys.controller_control):
-            ok, out = _query(session, key, body)
+            ok, out = cli_bus.query(session, key, body)
             print(f"{key.rsplit('/', 2)[-2]}: {json.dumps(out)}", flush=True)
             code = code or (0 if ok else 1)
     return code
@@ -935,8 +901,10 @@ def cmd_relocate(a) -> int:
     for name in ("rotate", "about", "shift", "pos"):
         if getattr(a, name):
             req[name] = _floats(f"--{name}", getattr(a, name), 3)
-    with _client(a) as session:
-        ok, out = _query(session, Keys(a.robot).sensor_control(a.sensor), json.dumps(req).encode())
+    with cli_bus.client(a) as session:
+        ok, out = cli_bus.query(
+            session, Keys(a.robot).sensor_control(a.sensor), json.dumps(req).encode()
+        )
     print(json.dumps(out))
     return 0 if ok else 1
 
@@ -952,10 +920,10 @@ def cmd_explore(a) -> int:
     k = Keys(a.robot)
     tour = {"op": "explore", "poses": a.poses, "amplitude": a.amplitude, "step": a.step}
     tour["seed"] = a.seed
-    with _client(a) as session:
+    with cli_bus.client(a) as session:
 
         def ask(key, body, what):
-            ok, out = _query(session, key, json.dumps(body).encode())
+            ok, out = cli_bus.query(session, key, json.dumps(body).encode())
             if not ok:
                 raise SystemExit(f"sensorimotor explore: {what}: {out.get('error', out)}")
             return out
@@ -964,7 +932,7 @@ def cmd_explore(a) -> int:
         # first robot state (a stack just started may not have sent it yet).
         deadline = time.monotonic() + min(a.timeout, 30.0)
         while True:
-            ok, st = _query(session, k.controller_state)
+            ok, st = cli_bus.query(session, k.controller_state)
             if ok and st.get("pose") is not None:
                 break
             if time.monotonic() > deadline:
@@ -984,7 +952,7 @@ def cmd_explore(a) -> int:
             shown = max(shown, upto - 1)
 
         while True:
-            ok, st = _query(session, k.controller_state)
+            ok, st = cli_bus.query(session, k.controller_state)
             where = st.get("tour") if ok else None
             if ok and where is None:
                 passed(a.poses + 1)
@@ -998,7 +966,7 @@ def cmd_explore(a) -> int:
                 )
                 shown, last = max(shown, where["pose"]), where
             if time.monotonic() > deadline:
-                _query(
+                cli_bus.query(
                     session,
                     k.controller_control,
                     json.dumps({"op": "explore", "cancel": True}).encode(),

@@ -100,14 +100,16 @@ class _Until:
 
 
 def cmd_record(a) -> int:
-    from sensorimotor.cli import _client, _query
+    from sensorimotor import cli_bus
 
     if a.service:
-        with _client(a) as session:
+        with cli_bus.client(a) as session:
             from sensorimotor.keys import Keys
 
             key = Keys(a.robot).recorder_control
-            ok, body = _query(session, key, json.dumps({"op": "start", "name": a.out}).encode())
+            ok, body = cli_bus.query(
+                session, key, json.dumps({"op": "start", "name": a.out}).encode()
+            )
             if not ok:
                 print(f"sensorimotor record: {body.get('error')}", file=sys.stderr)
                 return 1
@@ -116,7 +118,7 @@ def cmd_record(a) -> int:
                 time.sleep(a.duration if a.duration is not None else 1e9)
             except KeyboardInterrupt:
                 pass
-            ok, body = _query(session, key, json.dumps({"op": "stop"}).encode())
+            ok, body = cli_bus.query(session, key, json.dumps({"op": "stop"}).encode())
             print(json.dumps(body))
             return 0 if ok else 1
     from sensorimotor.config import BusSettings
@@ -169,12 +171,14 @@ def cmd_record(a) -> int:
 
 
 def cmd_recorder(a) -> int:
-    from sensorimotor.cli import _client, _query
+    from sensorimotor import cli_bus
     from sensorimotor.keys import Keys
 
     body = {"op": a.op, **({"name": a.name} if a.name else {})}
-    with _client(a) as session:
-        ok, reply = _query(session, Keys(a.robot).recorder_control, json.dumps(body).encode())
+    with cli_bus.client(a) as session:
+        ok, reply = cli_bus.query(
+            session, Keys(a.robot).recorder_control, json.dumps(body).encode()
+        )
     print(json.dumps(reply, indent=1))
     return 0 if ok else 1
 

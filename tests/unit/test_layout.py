@@ -129,3 +129,85 @@ def test_no_secret_goes_into_a_build_context():
         if line.strip() and not line.startswith("#")
     }
     assert {"deploy/secure/secrets", "**/*.key", "**/*.pem", "**/users.txt"} <= ignored
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module → the modules of this repository it imports (sensorimotor.*, services.*),
+    wherever in it the import is (a function's own import counts: it is the same edge
+    when the function runs)."""
+    files = {}
+    for base, top in ((ROOT / "shared", "sensorimotor"), (ROOT, "services")):
+        for path in (base / top).rglob("*.py"):
+            parts = path.relative_to(base).with_suffix("").parts
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for name, path in files.items():
+        edges = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                for alias in node.names:
+                    full = f"{node.module}.{alias.name}"
+                    edges.add(full if full in files else node.module)
+            elif isinstance(node, ast.Import):
+                edges.update(alias.name for alias in node.names)
+        graph[name] = {e for e in edges if e in files and e != name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+#: The library's imports of the service shells that are left, all in the command line
+#: (issue 26 moves it above the library): none may be added.
+UPWARD = {
+    ("sensorimotor.cli", "services"),
+    ("sensorimotor.cli", "services.sensor.main"),
+    ("sensorimotor.cli_recording", "services.recorder.main"),
+}
+
+
+def test_the_import_graph_has_no_cycle_and_no_new_upward_import():
+    graph = _import_graph()
+    assert len(graph) > 70 and "sensorimotor.logic.fusion" in graph["services.estimator.main"]
+    assert _cycles(graph) == []
+    upward = {
+        (m, t)
+        for m, targets in graph.items()
+        for t in targets
+        if m.startswith("sensorimotor") and t.startswith("services")
+    }
+    assert upward <= UPWARD, sorted(upward - UPWARD)
+    # the check finds what it is for: a cycle such as cli ↔ cli_recording, once here
+    graph["sensorimotor.cli_bus"].add("sensorimotor.cli")
+    assert _cycles(graph) == [
+        ["sensorimotor.cli", "sensorimotor.cli_bus", "sensorimotor.cli_recording"]
+    ]
