@@ -49,6 +49,7 @@ from sensorimotor.scenes import make_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from sensorimotor.transport.launch import launch  # noqa: E402
 from sensorimotor.transport.local import client_config, free_port  # noqa: E402
 from services.sim.main import SimSettings  # noqa: E402
 
@@ -66,12 +67,10 @@ def raw_window(scene, seconds: float) -> float:
 
 
 def start(service: str, *args: str, core: int | None = None) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}")
     pre = (lambda: os.sched_setaffinity(0, {core})) if core is not None else None
-    return subprocess.Popen(
-        [sys.executable, "-m", f"services.{service}.main", *args],
-        cwd=ROOT,
-        env=env,
+    return launch(
+        service,
+        args,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         preexec_fn=pre,

@@ -35,11 +35,11 @@ import time
 from pathlib import Path
 
 from sensorimotor import cli_bus
+from sensorimotor.transport import launch
 
 #: The repository root when run from a checkout (services/ beside shared/), else None:
 #: an installed package has ``services`` importable on its own.
-ROOT = Path(__file__).resolve().parents[2]
-CHECKOUT = ROOT if (ROOT / "services").is_dir() and (ROOT / "shared").is_dir() else None
+CHECKOUT = launch.CHECKOUT
 
 
 def _services_dir() -> Path | None:
@@ -126,18 +126,11 @@ class Stack:
         self._threads: list[threading.Thread] = []
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen:
-        env = dict(os.environ)
-        if CHECKOUT is not None:
-            env["PYTHONPATH"] = os.pathsep.join(
-                p for p in [str(CHECKOUT), str(CHECKOUT / "shared"), env.get("PYTHONPATH", "")] if p
-            )
-        env.setdefault("PYTHONUNBUFFERED", "1")
         # A session of its own: the terminal's Ctrl-C reaches only `up`, which then stops
         # the services in order instead of all at once.
-        proc = subprocess.Popen(
-            [sys.executable, "-m", f"services.{name}.main", *args],
-            cwd=CHECKOUT,
-            env=env,
+        proc = launch.launch(
+            name,
+            args,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             start_new_session=True,

@@ -150,6 +150,15 @@ def _import_graph() -> dict[str, set[str]]:
                     edges.add(full if full in files else node.module)
             elif isinstance(node, ast.Import):
                 edges.update(alias.name for alias in node.names)
+            elif (  # importlib.import_module(f"services.{name}.main"): an import too
+                isinstance(node, ast.Call)
+                and getattr(node.func, "attr", getattr(node.func, "id", "")) == "import_module"
+                and node.args
+            ):
+                arg = node.args[0]
+                head = arg.values[0] if isinstance(arg, ast.JoinedStr) and arg.values else arg
+                if isinstance(head, ast.Constant) and isinstance(head.value, str):
+                    edges.add(head.value.split(".")[0])
         graph[name] = {e for e in edges if e in files and e != name}
     return graph
 
@@ -211,3 +220,30 @@ def test_the_import_graph_has_no_cycle_and_no_new_upward_import():
     assert _cycles(graph) == [
         ["sensorimotor.cli", "sensorimotor.cli_bus", "sensorimotor.cli_recording"]
     ]
+
+
+def test_one_launcher_starts_every_service_process(monkeypatch):
+    """``python -m services.<name>.main`` is built in transport/launch.py alone (up, the
+    test stacks and the benches each built their own, with three PYTHONPATHs); it puts
+    the checkout first and keeps what was inherited, and names a service, nothing else."""
+    import re
+    import subprocess
+
+    from sensorimotor.transport import launch
+
+    built = re.compile(r'"-m",\s*f?"services\.')
+    others = [
+        str(path.relative_to(ROOT))
+        for path in _sources(SHARED, ROOT / "services", ROOT / "bench")
+        if built.search(path.read_text()) and path.name != "launch.py"
+    ]
+    assert others == []
+    assert launch.CHECKOUT == ROOT
+    env = launch.service_env({"PYTHONPATH": "/elsewhere", "PYTHONUNBUFFERED": "0"})
+    assert env["PYTHONPATH"].split(":") == [str(ROOT), str(ROOT / "shared"), "/elsewhere"]
+    assert env["PYTHONUNBUFFERED"] == "0"  # (what it was given stays)
+    with pytest.raises(ValueError, match="^service: expected a service's name"):
+        launch.launch("../sim")
+    proc = launch.launch("router", ["--help"], stdout=subprocess.PIPE, text=True)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and "--listen" in out

@@ -24,7 +24,6 @@ import secrets
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -33,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+
+from sensorimotor.transport.launch import launch
 
 #: The checkout's root (services/ and shared/ beside each other), when run from one.
 ROOT = Path(__file__).resolve().parents[3]
@@ -164,29 +165,15 @@ class LocalStack:
             extra = ["--listen", self.endpoint]
         if self.secure is not None:
             extra += ["--zenoh-config", str(self.identity(service))]
-        e = dict(
-            os.environ,
-            PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'shared'}",
-            PYTHONUNBUFFERED="1",
-            **(env or {}),
-        )
         if not self.quiet:
             old = self._logs.pop(name, None)
             if old is not None:
                 old.close()
             self._logs[name] = tempfile.TemporaryFile(prefix=f"{name}-")  # (binary)
-        self.procs[name] = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                f"services.{service}.main",
-                "--robot",
-                self.robot,
-                *extra,
-                *args,
-            ],
-            cwd=ROOT,
-            env=e,
+        self.procs[name] = launch(
+            service,
+            ["--robot", self.robot, *extra, *args],
+            env={**os.environ, **(env or {})},
             stdout=subprocess.DEVNULL if self.quiet else self._logs[name],
             stderr=subprocess.STDOUT,
             text=True,
