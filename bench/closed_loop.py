@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, encode  # noqa: E402
 from sensorimotor.scenes import scene_class  # noqa: E402
-from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
+from tests.harness import LocalStack, wait_for  # noqa: E402
 
 SENSORS = {"beam": ["camera"], "ultrasound": ["camera", "force", "ultrasound"]}
 METHODS = ("broyden", "gradient", "kalman", "distributed", "combined", "parametric")

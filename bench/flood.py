@@ -28,7 +28,7 @@ from _common import progress, table, write
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
 sys.path.insert(0, str(ROOT))
-from sensorimotor.transport.local import (  # noqa: E402
+from tests.harness import (  # noqa: E402
     LocalStack,
     flood_payloads,
     queryables,

@@ -54,10 +54,11 @@ from memory import (
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
+sys.path.insert(0, str(ROOT))  # (tests.harness: the local stack)
 from sensorimotor.logic.loop import steps_to_within  # noqa: E402
 from sensorimotor.messages import decode, decode_any  # noqa: E402
 from sensorimotor.recording import mcapfile, replay  # noqa: E402
-from sensorimotor.transport.local import LocalStack, wait_for  # noqa: E402
+from tests.harness import LocalStack, wait_for  # noqa: E402
 
 METHODS = ("distributed", "broyden", "kalman")
 LEG_TIMEOUT = 60.0

@@ -31,8 +31,9 @@ from _common import lockstep_rate, progress, table, write
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
+sys.path.insert(0, str(ROOT))  # (tests.harness: the local stack)
 from sensorimotor.recording import mcapfile, replay  # noqa: E402
-from sensorimotor.transport.local import LocalStack  # noqa: E402
+from tests.harness import LocalStack  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
 

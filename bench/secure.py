@@ -29,7 +29,8 @@ from _common import lockstep_rate, progress, table, write
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "shared"))
-from sensorimotor.transport.local import LocalStack  # noqa: E402
+sys.path.insert(0, str(ROOT))  # (tests.harness: the local stack)
+from tests.harness import LocalStack  # noqa: E402
 
 SERVICES = ("sim", "tracker", "estimator", "controller")
 

@@ -50,8 +50,8 @@ from sensorimotor.scenes import make_scene  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from sensorimotor.transport.launch import launch  # noqa: E402
-from sensorimotor.transport.local import client_config, free_port  # noqa: E402
 from services.sim.main import SimSettings  # noqa: E402
+from tests.harness import client_config, free_port  # noqa: E402
 
 #: The sim service's default control period, s: where the targets apply.
 DEFAULT_PERIOD = SimSettings().control_period

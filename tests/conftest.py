@@ -9,7 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest
 
-from sensorimotor.transport.local import client_config, free_port
+from tests.harness import client_config, free_port
 
 __all__ = ["client_config", "free_port"]
 
@@ -88,7 +88,7 @@ def secrets(tmp_path_factory):
     import fcntl
     import subprocess
 
-    from sensorimotor.transport.local import ROOT
+    from tests.harness import ROOT
 
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):

@@ -292,7 +292,7 @@ def unknown_environment(classes, environ=None) -> list[str]:
 
     environ = os.environ if environ is None else environ
     # (and SENSORIMOTOR_PORTS, no setting: the range of ports a local test stack draws
-    # from, transport.local.free_port)
+    # from, tests.harness.free_port)
     known = {ENV_PREFIX + "CONFIG", LOG_LEVEL, ENV_PREFIX + "PORTS"}
     for cls in classes:
         known |= set(environment_names(cls))

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from sensorimotor.transport.local import ROOT, LocalStack, NoReply, wait_for
+from tests.harness import ROOT, LocalStack, NoReply, wait_for
 
 Procs = LocalStack  # the tests' name for it
 

@@ -20,7 +20,7 @@ import zenoh
 from sensorimotor import arrays
 from sensorimotor.logic.fusion import Fusion
 from sensorimotor.messages import decode, encode
-from sensorimotor.transport.local import LocalStack, wait_for
+from tests.harness import LocalStack, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -275,7 +275,7 @@ def _numbers(tree) -> list[float]:
 
 
 def _conf(stack):
-    from sensorimotor.transport.local import client_config
+    from tests.harness import client_config
 
     return client_config(stack.endpoint)
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.scenes import scene_class
-from sensorimotor.transport.local import LocalStack, NoReply
+from tests.harness import LocalStack, NoReply
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

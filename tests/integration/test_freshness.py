@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import decode
-from sensorimotor.transport.local import LocalStack, features, wait_for
+from tests.harness import LocalStack, features, wait_for
 from tests.integration.conftest import converged
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import SCHEMA_VERSION, encode
-from sensorimotor.transport.local import (
+from tests.harness import (
     LocalStack,
     NoReply,
     flood_payloads,

@@ -21,7 +21,7 @@ import pytest
 import zenoh
 
 from sensorimotor.messages import decode
-from sensorimotor.transport.local import LocalStack, client_config, free_port
+from tests.harness import LocalStack, client_config, free_port
 from tests.integration.sockets import dialled
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

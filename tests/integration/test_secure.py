@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from sensorimotor.messages import encode
-from sensorimotor.transport.local import LocalStack, client_config, wait_for
+from tests.harness import LocalStack, client_config, wait_for
 from tests.integration.conftest import sim_status
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

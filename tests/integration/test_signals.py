@@ -109,7 +109,7 @@ def test_a_terminated_stack_process_stops_its_services_first():
     with it (they ran on for 50 minutes once), and it still ends by SIGTERM."""
     script = (
         "import sys, time\n"
-        "from sensorimotor.transport.local import LocalStack\n"
+        "from tests.harness import LocalStack\n"
         "s = LocalStack('sigstack', quiet=True)\n"
         "s.start('router'); s.start('sim', '--scene', 'planar', '--mode', 'lockstep')\n"
         "s.connect(); s.wait_alive('sim', timeout=60)\n"

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from sensorimotor.transport.local import LocalStack, NoReply
+from tests.harness import LocalStack, NoReply
 from tests.integration.test_feature_sets import _up, controller_state_when
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from sensorimotor.transport.local import free_port
+from tests.harness import free_port
 from tests.integration.conftest import ROOT, wait_for
 
 pytestmark = pytest.mark.integration

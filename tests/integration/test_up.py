@@ -14,8 +14,8 @@ import pytest
 import zenoh
 
 from sensorimotor.cli import available_services, scene_services
-from sensorimotor.transport.local import ROOT
 from tests.conftest import client_config, free_port
+from tests.harness import ROOT
 
 pytestmark = pytest.mark.integration
 

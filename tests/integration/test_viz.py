@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from sensorimotor.transport.local import free_port
+from tests.harness import free_port
 from tests.integration.conftest import wait_for
 from tests.integration.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sensorimotor.messages import encode
-from sensorimotor.transport.local import LocalStack, client_config
+from tests.harness import LocalStack, client_config
 from tests.integration.conftest import ROOT, wait_for
 from tests.integration.test_secure import refused
 from tests.system.test_compose import IMAGE, Stack, converged, engine, running

@@ -8,7 +8,7 @@ import re
 import subprocess
 import sys
 
-from sensorimotor.transport.local import ROOT
+from tests.harness import ROOT
 
 DOCS = ROOT / "docs"
 #: [`name`](../path.py): the function, class or method ``name`` defined in that file.

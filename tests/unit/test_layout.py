@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sensorimotor.scenes import SCENES, check_complete, scene_class
-from sensorimotor.transport.local import ROOT
+from tests.harness import ROOT
 
 SHARED = ROOT / "shared" / "sensorimotor"
 #: The layers that never import zenoh: algorithms, the world, the logic, the wire.
@@ -247,3 +247,21 @@ def test_one_launcher_starts_every_service_process(monkeypatch):
     proc = launch.launch("router", ["--help"], stdout=subprocess.PIPE, text=True)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "--listen" in out
+
+
+def test_the_library_and_the_services_take_nothing_from_the_tests():
+    """The test and bench harness (a local stack, fake payloads, floods) lives in
+    tests/harness.py; it shipped inside the library once, which used none of it."""
+    found = []
+    for path in _sources(SHARED, ROOT / "services"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = (
+                [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else []
+            )
+            found += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] == "tests"]
+    assert found == []
+    assert not (SHARED / "transport" / "local.py").exists()

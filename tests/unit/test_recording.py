@@ -18,7 +18,7 @@ from sensorimotor.keys import Keys
 from sensorimotor.logic.fusion import Fusion
 from sensorimotor.logic.ingest import Ingest
 from sensorimotor.recording import mcapfile, recorder, replay, views
-from sensorimotor.transport.local import ROOT
+from tests.harness import ROOT
 
 
 def _state(seq: int, x, names=("q1", "q2")) -> bytes:

@@ -1,5 +1,5 @@
 """The one way a service process is started: ``python -m services.<name>.main``, by
-``sensorimotor up``, the test stacks (:class:`~sensorimotor.transport.local.LocalStack`)
+``sensorimotor up``, the test stacks (``tests.harness.LocalStack``)
 and the benches alike.
 
 From a checkout (``services/`` beside ``shared/``) the process runs there, with the

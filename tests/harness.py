@@ -36,7 +36,7 @@ import zenoh
 from sensorimotor.transport.launch import launch
 
 #: The checkout's root (services/ and shared/ beside each other), when run from one.
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class NoReply(LookupError):  # noqa: N818 (a condition, not an error of the caller)
