@@ -431,7 +431,7 @@ def test_a_message_the_recorder_lost_ends_the_comparison_where_the_inputs_part(t
     # (the first message is recorded, the next ones update: the 50th, of state 49, makes
     # update 49 live; in the replay, update 49 is the 51st's, of state 50)
     assert out.live_inputs_parted == {"updates": 49, "live": 49, "replay": 50}, out.live_note
-    assert "compared up to update 49" in out.live_note
+    assert "compared before update 49" in out.live_note
     before = [k for k in published if k[0] < 49]
     assert out.live_compared == len(before) > 90 and out.live_match == 0.0
     # nothing lost: nothing parts

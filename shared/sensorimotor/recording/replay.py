@@ -14,9 +14,11 @@ Jacobian of another method or an update count that went back, and says so.  With
 several sensors, their messages' interleaving is the recorder's, which may differ from
 the estimator's by a message (the order of samples of one key is Zenoh's, the same for
 every subscriber).  A message one of the two did not have (a congested link, a full
-queue) parts their inputs: each Jacobian names the state of its latest update's sample
-(``sample_seq``), and the comparison stops at the first update whose samples differ,
-and says where (``live_inputs_parted``).
+queue), or had in another order (after a stall, the live estimator refused as ``old``
+or ``ahead`` features whose states reached it late), parts their inputs: each Jacobian
+names the state of its latest update's sample (``sample_seq``), and the comparison
+stops before the first update whose samples differ, and says where
+(``live_inputs_parted``).
 """
 
 from __future__ import annotations
@@ -352,8 +354,8 @@ def replay_method(
             samples.setdefault(fusion.updates, fusion.sample_seq)
     res.updates = fusion.updates
     # Where the inputs parted: the first update whose sample was another state's in the
-    # replay than live (a message lost to one of the two, by a congested link or a full
-    # queue).  From there on no replay is the live estimator: the comparison stops.
+    # replay than live (a message lost to one of the two, or taken in another order).
+    # From there on no replay is the live estimator: the comparison stops before it.
     parted = next(
         (u for u in sorted(live_samples) if u in samples and samples[u] != live_samples[u]),
         None,
@@ -361,8 +363,9 @@ def replay_method(
     if parted is not None:
         published = [(k, A) for k, A in published if k[0] < parted]
         note = (
-            f"compared up to update {parted}: its sample was of state {live_samples[parted]} "
-            f"live, {samples[parted]} in the replay (a message one of the two did not have)"
+            f"compared before update {parted}: its sample was of state {live_samples[parted]} "
+            f"live, {samples[parted]} in the replay (a message one of the two did not have, "
+            "or had in another order)"
         )
         res.live_note = f"{res.live_note}; {note}" if res.live_note else note
         res.live_inputs_parted = {
@@ -378,8 +381,8 @@ def replay_method(
     diffs = [d for _, d in compared]
     if diffs:
         res.live_match, res.live_compared = max(diffs), len(diffs)
-        # where the two first parted: an input one of them had and the other did not
-        # (a message lost to a congested subscriber) shows here, not as a status
+        # where the two first parted on the same inputs: a replay that is not the
+        # estimator (parted inputs are found above, and not compared)
         off = next(((k, d) for k, d in compared if d > LIVE_TOLERANCE), None)
         if off is not None:
             res.live_parted = {"updates": off[0][0], "t": off[0][1], "by": off[1]}
