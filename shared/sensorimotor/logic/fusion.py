@@ -155,7 +155,8 @@ class Fusion:
         How many states a sample's ``state_seq`` may lag the newest (module notes).
     announced_only : bool
         Use a sensor's features only once it is alive (liveliness) and its info has
-        been answered (the service); in process, the caller vouches for its sensors.
+        been answered, as the service does (the default); False in process, where the
+        caller vouches for its sensors.
     """
 
     def __init__(

@@ -162,7 +162,8 @@ class Servo:
         0: by the wall clock alone.
     announced_only : bool
         Use only the features of sensors that hold a liveliness token
-        (:meth:`on_sensor_alive`); in process, the caller vouches for its sensors.
+        (:meth:`on_sensor_alive`), as the service does (the default); False in process,
+        where the caller vouches for its sensors.
     converged_fraction : float
         ‖e‖ / ‖e₀‖ below which the status is ``converged``.
     tolerance : list of float, optional
