@@ -66,6 +66,7 @@ class SensorService:
         self.ep = Endpoints(session)
         self.seq = 0
         self.rejected = 0
+        self.superseded = 0  # world states not measured: a newer one came in the same turn
         self._reject_log = RateLimitedLog(log)
         self._pending: list[tuple[float, int, bytes]] = []  # (due, seq, payload)
 
@@ -78,14 +79,35 @@ class SensorService:
         ep.token(k.alive(self.id))
 
     def info(self) -> dict[str, Any]:
-        return {**self.sensor.info(), "rejected_states": self.rejected, "published": self.seq}
+        return {
+            **self.sensor.info(),
+            "rejected_states": self.rejected,
+            "superseded_states": self.superseded,
+            "published": self.seq,
+        }
 
-    def on_world(self, sample) -> None:
+    def world_of(self, sample):
+        """A world state's payload, decoded and of this stack; None (counted, logged)
+        for one refused."""
         try:
             world = decode("world_state", sample.payload.to_bytes())
             stack = self.settings.bus.stack
             if stack and world["stack"] != stack:
                 raise ValueError(f"stack: a world state of stack {world['stack']!r}, not {stack!r}")
+        except INPUT_ERRORS as exc:
+            self.rejected += 1
+            self._reject_log.warning("rejected world state #%d: %.200s", self.rejected, exc)
+            return None
+        return world
+
+    def on_world(self, sample) -> None:
+        world = self.world_of(sample)
+        if world is not None:
+            self.measure(world)
+
+    def measure(self, world) -> None:
+        """Measure a decoded world state if due, and queue its features."""
+        try:
             reading = self.sensor.sample(world)
         except INPUT_ERRORS as exc:
             self.rejected += 1
@@ -136,15 +158,33 @@ class SensorService:
             )
 
     def run(self, stop) -> None:
+        """Each turn: the queries and the world states that arrived; of the world states,
+        the newest alone is measured (a sensor samples the present).  A camera slower
+        than the sim once measured a backlog in order: its features were 134 periods old,
+        the drain never emptied, and the watchdog, which counts turns, restarted it
+        every 30 s."""
         wait = 0.05
         while not stop.is_set():
+            newest = None
             for tag, item in self.ep.drain(timeout=min(wait, 0.05)):
                 try:
-                    self.handle(tag, item)
+                    if tag == "world":
+                        world = self.world_of(item)
+                        if world is not None:
+                            self.superseded += newest is not None
+                            newest = world
+                    else:
+                        self.handle(tag, item)
                 except Exception as exc:  # every input inside the error boundary
                     self.rejected += 1
                     self._reject_log.warning("%s: %s: %.200s", tag, type(exc).__name__, exc)
                 wait = self.flush()
+            if newest is not None:
+                try:
+                    self.measure(newest)
+                except Exception as exc:
+                    self.rejected += 1
+                    self._reject_log.warning("world: %s: %.200s", type(exc).__name__, exc)
             wait = self.flush()
 
     def _control(self, query) -> dict[str, Any]:

@@ -152,3 +152,48 @@ def test_a_world_state_from_another_model_is_rejected_and_counted(procs):
         what="two rejected states",
     )
     assert ok and info["counts"]["published"] == 0
+
+
+def test_a_sensor_behind_the_sim_measures_the_newest_world_state_not_a_backlog(procs):
+    """A burst of 300 world states, faster than the tracker measures: each turn of its
+    loop measures the newest that came and counts the rest as superseded, and its last
+    features are of the burst's last state.  (A camera slower than the sim once measured
+    its backlog in order, 134 periods behind, and the watchdog, which counts the loop's
+    turns, restarted it every 30 s.)"""
+    import mujoco
+
+    from sensorimotor.scenes import make_scene
+
+    procs.start("tracker", "--scene", "planar")
+    procs.connect()
+    procs.wait_alive("router", "tracker")
+    seqs = []
+    sub = procs.client.declare_subscriber(
+        procs.key("sensors/tracker/features"),
+        lambda s: seqs.append(decode("features", s.payload.to_bytes())["state_seq"]),
+    )
+    try:
+        scene = make_scene("planar")
+        mujoco.mj_forward(scene.model, scene.data)
+        fields = scene.world_fields()  # (what the sim publishes, at its home pose)
+        payloads = [
+            encode("world_state", t=0.05 * k, seq=k, source="test", **fields) for k in range(1, 301)
+        ]
+        for p in payloads:
+            procs.client.put(procs.key("world/state"), p)
+        ok, info = wait_for(
+            lambda: (
+                (r := procs.query("sensors/tracker/info?format=json"))[1]["superseded_states"]
+                + r[1]["counts"]["measured"]
+                >= 300
+                and r
+            ),
+            timeout=30,
+            what="every world state measured or superseded",
+        )
+        wait_for(lambda: seqs and seqs[-1] == 300, 10, "the features of the last state")
+    finally:
+        sub.undeclare()
+    assert ok and info["rejected_states"] == 0, info
+    assert info["superseded_states"] > 0 and info["counts"]["measured"] < 300, info
+    assert sorted(seqs) == seqs and len(seqs) == info["counts"]["measured"], seqs

@@ -26,6 +26,13 @@ class Host(Stack):
         self.project = f"smmh{uuid.uuid4().hex[:6]}"
         self.files = ("-f", str(HERE / file))
         self.env.update(env)
+        self.peer: Host | None = None  # the other host, whose logs a failure shows too
+
+    def logs(self) -> str:
+        own = super().logs()
+        if self.peer is None:
+            return own
+        return f"{own}\n--- the other host, {self.peer.project} ---\n{Stack.logs(self.peer)}"
 
     def run(self, *args, check=True, timeout=600):
         files = [f if f == "-f" else str(HERE / f) for f in self.files]
@@ -68,6 +75,7 @@ def two_hosts(client, secure=None):
         ROBOT_ROUTER=f"{proto}/robot-host:{robot_port}",
         **extra,
     )
+    compute.peer = robot
     if secure is not None:
         robot.files += ("-f", "robot.secure.yml")
         compute.files += ("-f", "compute.secure.yml")
