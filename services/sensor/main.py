@@ -100,11 +100,6 @@ class SensorService:
             return None
         return world
 
-    def on_world(self, sample) -> None:
-        world = self.world_of(sample)
-        if world is not None:
-            self.measure(world)
-
     def measure(self, world) -> None:
         """Measure a decoded world state if due, and queue its features."""
         try:
@@ -144,10 +139,8 @@ class SensorService:
         return max(0.0, self._pending[0][0] - now) if self._pending else 0.05
 
     def handle(self, tag: str, item) -> None:
-        """One queued input."""
-        if tag == "world":
-            self.on_world(item)
-        elif tag == "info":
+        """One queued query (world states are measured by :meth:`run`, the newest a turn)."""
+        if tag == "info":
             answer(item, self.keys.sensor_info(self.id), self.info, self.log)
         elif tag == "control":
             answer(
@@ -161,8 +154,8 @@ class SensorService:
         """Each turn: the queries and the world states that arrived; of the world states,
         the newest alone is measured (a sensor samples the present).  A camera slower
         than the sim once measured a backlog in order: its features were 134 periods old,
-        the drain never emptied, and the watchdog, which counts turns, restarted it
-        every 30 s."""
+        the drain never emptied, and the watchdog, which counts turns, would restart it
+        every 30 s (its token came and went four times in one failed run)."""
         wait = 0.05
         while not stop.is_set():
             newest = None
