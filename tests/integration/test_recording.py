@@ -118,24 +118,27 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     live = replay.live_of(contents)
     assert live.method == "kalman" and live.first_updates == 0
     res = replay.replay_method(contents, live, "kalman")
-    why = json.dumps(  # (a string: pytest shortens a dict to a line)
-        {
-            "recording": str(first),
-            "replay": res.summary(),
-            "replayed": {k: s.counts for k, s in res.fusion.sensors.items()},
-            "replayed_events": list(res.fusion.events)[-20:],
-            "state_gaps": _gaps(contents, "robot/state"),
-            "features_gaps": _gaps(contents, "sensors/tracker/features"),
-            "live": counted,
-        },
-        default=str,
-    )
+
+    def why() -> str:  # (made only for a failure's message, which pytest evaluates then)
+        return json.dumps(  # (a string: pytest shortens a dict to a line)
+            {
+                "recording": str(first),
+                "replay": res.summary(),
+                "replayed": {k: s.counts for k, s in res.fusion.sensors.items()},
+                "replayed_events": list(res.fusion.events)[-20:],
+                "state_gaps": _gaps(contents, "robot/state"),
+                "features_gaps": _gaps(contents, "sensors/tracker/features"),
+                "live": counted,
+            },
+            default=str,
+        )
+
     # (where a message one of the two did not have parts their inputs, the replay says
     # so and compares up to there: under load, a congested link or a full queue may
     # lose one; a mismatch with no such reason is a replay that is not the estimator)
     parted = res.live_inputs_parted
-    assert res.live_compared >= (200 if parted is None else 20), why
-    assert res.live_match is not None and res.live_match <= replay.LIVE_TOLERANCE, why
+    assert res.live_compared >= (200 if parted is None else 20), why()
+    assert res.live_match is not None and res.live_match <= replay.LIVE_TOLERANCE, why()
     assert res.updates >= 250 and res.errors
 
     out = cli(None, "replay", str(first), "--method", "kalman,broyden", "--json")
