@@ -4,7 +4,7 @@ The laws and the estimators are claims about a map y(x); on the planar scene tha
 the camera's pinhole projection of points on the arm, exactly as its tracker measures
 them (:func:`sensorimotor.scenes.planar.project`), without the joint servos' dynamics.
 Evaluating it through ``mj_kinematics`` costs microseconds, so thousands of steps and
-20 seeds are cheap, and its Jacobian by central differences is the truth to ~1e-8.
+20 seeds are cheap, and its Jacobian is exact (the projection's, times MuJoCo's ``mj_jac``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sensorimotor.scenes import make_scene
-from sensorimotor.scenes.planar import project
+from sensorimotor.scenes.planar import project, project_jacobian
 
 
 class PlanarMap:
@@ -49,6 +49,7 @@ class PlanarMap:
         self.lower, self.upper = self.scene.workspace_bounds()
         self.home = self.scene.x_target.copy()
         self.rotate = 0.0
+        self._jacp = np.zeros((3, self.model.nv))
 
     def features(self, q) -> np.ndarray:
         d = self.data
@@ -63,13 +64,25 @@ class PlanarMap:
             uv = (xy @ np.array([[c, s], [-s, c]]) + (320.0, 240.0)).ravel()
         return uv
 
-    def jacobian(self, q, h: float = 1e-6) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
+    def jacobian(self, q) -> np.ndarray:
+        """∂y/∂q, exactly: for each point p (on body b), ∂(u, v)/∂p of the projection
+        (:func:`~sensorimotor.scenes.planar.project_jacobian`) times ∂p/∂q (MuJoCo's
+        ``mj_jac`` at p), turned with the image when it is rolled.  (Central differences
+        of :meth:`features` agree to ~1e-8 and cost 2n evaluations of the map.)"""
+        m, d = self.model, self.data
+        d.qpos[:2] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        P = d.xpos[self._body] + d.xmat[self._body][:, 0::3] * self._offset
+        D = project_jacobian(P, self._R, self._t, self.fovy)
         A = np.empty((self.m, self.n))
-        for j in range(self.n):
-            e = np.zeros(self.n)
-            e[j] = h
-            A[:, j] = (self.features(q + e) - self.features(q - e)) / (2 * h)
+        for i, b in enumerate(self._body):
+            mujoco.mj_jac(m, d, self._jacp, None, P[i], b)
+            A[2 * i : 2 * i + 2] = D[i] @ self._jacp[:, : self.n]
+        if self.rotate:  # uv' = xy·M + c, so ∂uv'/∂q = Mᵀ ∂uv/∂q, a point at a time
+            c, s = np.cos(self.rotate), np.sin(self.rotate)
+            M = np.array([[c, s], [-s, c]])
+            A = (M.T @ A.reshape(-1, 2, self.n)).reshape(self.m, self.n)
         return A
 
 

@@ -66,6 +66,15 @@ def test_the_planar_map_is_the_scene_tracker_geometry():
     np.testing.assert_allclose(PlanarMap(6).features(pm.home)[:4], pm.features(pm.home))
     with pytest.raises(ValueError, match="points"):
         PlanarMap(11)
+    # its exact Jacobian is central differences' (to their ~1e-8), the image rolled too
+    rng, h = np.random.default_rng(0), 1e-6
+    for points, rotate in ((1, 0.0), (2, 0.35), (6, -1.2)):
+        pm = PlanarMap(points)
+        pm.rotate = rotate
+        for _ in range(4):
+            q = pm.home + rng.uniform(-0.5, 0.5, 2)
+            fd = [(pm.features(q + h * e) - pm.features(q - h * e)) / (2 * h) for e in np.eye(2)]
+            np.testing.assert_allclose(pm.jacobian(q), np.array(fd).T, rtol=0, atol=1e-5)
 
 
 #: Every claim's number, in the runner's order: the quick run is one test a claim, so

@@ -9,7 +9,7 @@ import pytest
 from sensorimotor.logic.loop import Loop, world_state
 from sensorimotor.logic.servo import Servo
 from sensorimotor.scenes import PlanarScene, make_scene
-from sensorimotor.scenes.planar import IMAGE, TIP, TIP_AND_ELBOW, project
+from sensorimotor.scenes.planar import IMAGE, TIP, TIP_AND_ELBOW, project, project_jacobian
 from sensorimotor.sensors import SensorSpec, make_sensor
 from tests.unit.test_fusion import in_process
 
@@ -25,6 +25,25 @@ def test_the_pinhole_projection_is_exact():
     a, b, d = 0.1, -0.05, 2.0
     uv = project(np.array([[0, 0, -d], [a, b, -d]]), R, t, fovy)
     np.testing.assert_allclose(uv, [320, 240, 320 + f * a / d, 240 - f * b / d], rtol=1e-12)
+
+
+def test_the_projections_jacobian_is_its_derivative():
+    """At (a, b, −d) before a camera at the origin: ∂u/∂p = (f/d)(1, 0, a/d) and
+    ∂v/∂p = −(f/d)(0, 1, b/d), exactly; turned and moved, it is central differences'."""
+    f = 0.5 * IMAGE[1] / np.tan(np.radians(30.0))
+    a, b, d = 0.1, -0.05, 2.0
+    D = project_jacobian(np.array([[a, b, -d]]), np.eye(3), np.zeros(3), 60.0)
+    np.testing.assert_allclose(D[0], [[f / d, 0, f * a / d**2], [0, -f / d, -f * b / d**2]])
+    c, s = np.cos(0.7), np.sin(0.7)
+    R, t = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]), np.array([0.3, -0.2, 1.5])
+    P = t + (np.array([[0.2, 0.1, -2.0], [-0.4, 0.3, -1.2]]) @ R.T)
+    D, h = project_jacobian(P, R, t, 45.0), 1e-6
+    for i in range(2):
+        for j in range(3):
+            e = np.zeros((2, 3))
+            e[i, j] = h
+            fd = (project(P + e, R, t, 45.0) - project(P - e, R, t, 45.0)) / (2 * h)
+            np.testing.assert_allclose(D[i, :, j], fd[2 * i : 2 * i + 2], rtol=1e-6, atol=1e-6)
 
 
 def test_the_tracker_sees_the_true_geometry():

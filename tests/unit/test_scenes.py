@@ -329,6 +329,14 @@ def test_a_perturbation_is_bounded_and_an_unstable_step_restarts_cleanly(tmp_pat
     assert beam.time == 0.0 and beam._perturbation is None
     np.testing.assert_allclose(beam.x_target, BeamScene().x_target, atol=1e-9)  # home
     assert beam.step() is True and np.isfinite(beam.data.qpos).all()
+    # a blow-up at time 0, where MuJoCo's own reset leaves the time past where it started:
+    # its warning counts it
+    fresh = BeamScene()
+    assert fresh.time == 0.0
+    fresh.data.qpos[0] = np.nan
+    assert fresh.step() is False and fresh.instabilities == 1 and fresh.time == 0.0
+    np.testing.assert_allclose(fresh.x_target, BeamScene().x_target, atol=1e-9)
+    assert fresh.step() is True and fresh.instabilities == 1
 
 
 def _phantom_cloud(R, rng, flip=False):

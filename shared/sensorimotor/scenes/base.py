@@ -320,6 +320,7 @@ class Scene:
                 raise ValueError(f"params: the scene cannot be built with {params}: {exc}") from exc
             self._twin_scene = twin
         self.params = new
+        self._start_jacobian_of = None  # (no parameter moves the arm's kinematics: tidy)
         self._apply_params()
 
     def _apply_params(self) -> None:
@@ -347,6 +348,16 @@ class Scene:
             J[:, j] = (self._task_of_q(q + e) - self._task_of_q(q - e)) / (2 * h)
         return J
 
+    def _start_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`_task_jacobian` at ``q``, kept for the next solve from the same joints
+        and state: the ground truth's 2n commands all start from one pose (it was most of
+        the solves' cost there); anything else starts where the last command ended."""
+        key = q.tobytes() + self.data.qpos.tobytes()
+        cached = getattr(self, "_start_jacobian_of", None)
+        if cached is None or cached[0] != key:
+            cached = self._start_jacobian_of = (key, self._task_jacobian(q))
+        return cached[1]
+
     def inverse_kinematics(self, x_target, q0, iterations: int = 25, tol: float = 1e-9):
         """Joint targets reaching ``x_target``, from ``q0``, by damped Newton steps.
 
@@ -364,7 +375,9 @@ class Scene:
             err = float(e @ e)
             if err < tol * tol:
                 break
-            if J is None or err > 0.01 * last:
+            if J is None:
+                J = self._start_jacobian(q)
+            elif err > 0.01 * last:
                 J = self._task_jacobian(q)
             last = err
             # Δq = Jᵀ (J Jᵀ + μ²I)⁻¹ e   (damped least squares)
@@ -501,7 +514,7 @@ class Scene:
         ``instabilities``; the caller reports it."""
         d = self.data
         t0 = d.time
-        unstable = False
+        warned = self._bad_state_warnings()
         for _ in range(self.substeps):
             if self._perturbation is not None:
                 body, wrench, until = self._perturbation
@@ -511,9 +524,17 @@ class Scene:
                 else:
                     d.xfrc_applied[body] = wrench
             mujoco.mj_step(self.model, d)
-            if d.time < t0 or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-                unstable = True
+            if d.time < t0:  # MuJoCo reset the data itself: the state was bad
                 break
+        # MuJoCo checks qpos, qvel and qacc on every step and, on a NaN, an Inf or a huge
+        # value, resets the data and counts a warning: a changed count is a blow-up even
+        # where time did not go back past t0 (early in a run).  Checking the state for
+        # finiteness after every substep instead cost 40% of the physics.
+        unstable = (
+            d.time < t0
+            or self._bad_state_warnings() != warned
+            or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
+        )
         if unstable:
             self.instabilities += 1
             self.reset()
@@ -521,6 +542,15 @@ class Scene:
         for a in (d.qpos, d.qvel, d.qacc_warmstart, d.act):
             a[np.abs(a) < self.FLUSH_BELOW] = 0.0
         return True
+
+    _BAD_STATE = (
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC,
+    )
+
+    def _bad_state_warnings(self) -> tuple[int, ...]:
+        return tuple(int(self.data.warning[w].number) for w in self._BAD_STATE)
 
     def perturb(
         self, body: str, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0), duration: float = 0.1

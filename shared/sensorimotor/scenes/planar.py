@@ -63,9 +63,29 @@ def project(points: np.ndarray, R: np.ndarray, t: np.ndarray, fovy: float) -> np
     w, h = IMAGE
     f = 0.5 * h / np.tan(0.5 * np.radians(fovy))
     P = (np.atleast_2d(points) - t) @ R  # p_c = Rᵀ (p − t), one row per point
-    depth = -P[:, 2]
-    uv = np.stack([0.5 * w + f * P[:, 0] / depth, 0.5 * h - f * P[:, 1] / depth], axis=1)
+    s = f / -P[:, 2]  # f / depth
+    uv = np.empty((P.shape[0], 2))
+    uv[:, 0] = 0.5 * w + s * P[:, 0]
+    uv[:, 1] = 0.5 * h - s * P[:, 1]
     return uv.ravel()
+
+
+def project_jacobian(points: np.ndarray, R: np.ndarray, t: np.ndarray, fovy: float):
+    """∂(u, v)/∂p of :func:`project` for each world point, shape (k, 2, 3).
+
+    With p_c = Rᵀ(p − t), depth d = −z_c and s = f/d:  u = w/2 + s·x_c, v = h/2 − s·y_c,
+    so ∂u/∂p_c = s·(1, 0, x_c/d) and ∂v/∂p_c = −s·(0, 1, y_c/d) (∂(1/d)/∂z_c = 1/d²),
+    and ∂p_c/∂p = Rᵀ."""
+    f = 0.5 * IMAGE[1] / np.tan(0.5 * np.radians(fovy))
+    P = (np.atleast_2d(points) - t) @ R
+    d = -P[:, 2]
+    s = f / d
+    D = np.zeros((P.shape[0], 2, 3))
+    D[:, 0, 0] = s
+    D[:, 0, 2] = s * P[:, 0] / d
+    D[:, 1, 1] = -s
+    D[:, 1, 2] = -s * P[:, 1] / d
+    return D @ R.T
 
 
 def tracker_setup(points: int = 1) -> SensorSetup:
