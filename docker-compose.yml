@@ -26,9 +26,13 @@ x-service: &service
     SENSORIMOTOR_BUS_CONNECT_TIMEOUT: "60"
     SENSORIMOTOR_SCENE: ${SCENE:-beam}
     MUJOCO_GL: egl
+  # Started with the router, not after its health: each service dials it until
+  # SENSORIMOTOR_BUS_CONNECT_TIMEOUT, and the stack was healthy in 8 s instead of 18
+  # (a health check runs 5 s after its container starts: waiting for the router's, then
+  # the services' own, took two).  The same for the camera and the controller below.
   depends_on:
     router:
-      condition: service_healthy
+      condition: service_started
   networks: [bus]
 
 x-health: &health
@@ -72,7 +76,7 @@ services:
     command: ["python", "-m", "services.camera.main"]
     depends_on:
       sim:
-        condition: service_healthy
+        condition: service_started
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "sensorimotor.transport.health", "camera"]
@@ -149,7 +153,7 @@ services:
       - controller-data:/data
     depends_on:
       estimator:
-        condition: service_healthy
+        condition: service_started
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "sensorimotor.transport.health", "controller"]

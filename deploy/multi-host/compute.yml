@@ -17,7 +17,7 @@ x-service: &service
     SENSORIMOTOR_SCENE: ${SCENE:-beam}
   depends_on:
     router:
-      condition: service_healthy
+      condition: service_started  # (it dials the router until connected: ../../docker-compose.yml)
 
 x-health: &health
   interval: 5s

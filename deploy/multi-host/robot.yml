@@ -17,7 +17,7 @@ x-service: &service
     MUJOCO_GL: egl
   depends_on:
     router:
-      condition: service_healthy
+      condition: service_started  # (it dials the router until connected: ../../docker-compose.yml)
 
 x-health: &health
   interval: 5s

@@ -82,8 +82,13 @@ class Stack:
         if self.compose == ["docker", "compose"]:
             self.run(*extra, "up", "-d", "--wait", *services)
         else:  # docker-compose 1.29: no --wait; poll the health through the SDK
-            self.run(*extra, "up", "-d", *services)
+            self.start(*services, profile=profile)
             self.wait_healthy(*services)
+
+    def start(self, *services, profile=None):
+        """``up -d``, not waiting for health (:meth:`wait_healthy`): stacks that start
+        together, each waiting in turn for none of the others."""
+        self.run(*(["--profile", profile] if profile else []), "up", "-d", *services)
 
     def wait_healthy(self, *services, timeout=180):
         deadline = time.monotonic() + timeout
@@ -159,55 +164,12 @@ def test_a_json_target_from_the_host_is_reached(stack):
     assert controller(stack)["target"] == [-5.0, -0.2]
 
 
-def test_the_recording_of_the_run_so_far_opens_and_replays_to_the_live_estimator(stack):
-    """The recorder has recorded since `up`: stopped from the host, its file (in the
-    bind-mounted folder) opens, holds every stream, and replays through the live
-    estimator's code to its published Jacobians."""
-    from sensorimotor.recording import mcapfile, replay
-
-    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "stop"}))
-    assert ok, out
-    (path,) = [stack.recordings / os.path.basename(f) for f in out["files"]]
-    info = mcapfile.info(path)
-    assert info["truncated"] is None and info["metadata"]["scene"] == "beam"
-    for topic in ("robot/state", "sensors/camera/features", "estimator/jacobian", "sim/jacobian"):
-        assert info["channels"].get(topic, 0) > 20, (topic, info["channels"])
-    contents = mcapfile.read(path)
-    live = replay.live_of(contents)
-    res = replay.replay_method(contents, live, live.method)
-    enough = 100 if res.live_inputs_parted is None else 20  # (see test_recording.py)
-    why = json.dumps(res.summary(), default=str)
-    assert res.live_compared >= enough and res.live_match <= replay.LIVE_TOLERANCE, why
-    from sensorimotor.recording import report
-
-    out = report.write(path, stack.recordings / "report", ["broyden"])
-    assert out["figures"] == ["error.png", "action.png", "jacobian.png", "nis.png"]
-    assert all((stack.recordings / "report" / f).stat().st_size > 10_000 for f in out["figures"])
-    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "start"}))
-    assert ok, out
-
-
-def test_the_estimators_state_is_queried_from_the_host(stack):
-    e = estimator(stack)
-    assert e["method"] == "kalman" and e["updates"] > 0
-    assert e["sensors"]["camera"]["updates"] > 0 and len(e["jacobian"]) == 2
-
-
-def test_relocating_the_camera_from_the_host_re_converges(stack):
-    ok, out = stack.bus.query(
-        "sensors/camera/control?format=json",
-        json.dumps({"op": "relocate", "rotate": [0, 0, 0.3], "about": [0.64, 0, 0.3]}),
-    )
-    assert ok, out
-    converged(stack)
-    assert any(e["event"] == "recalibrated" for e in estimator(stack)["events"])
-
-
 def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, capsys):
     """`sensorimotor up` of the same robot id on another port, beside the compose stack:
     no socket between the routers, each router carries its own sim's states only, both
     converge.  (A compose stack once took the other's camera: ∂κ/∂px came out at +84
-    against a truth of −253, and the loop diverged into a workspace bound.)"""
+    against a truth of −253, and the loop diverged into a workspace bound.)  Before the
+    recording's test, which needs 15 s recorded: this one's run gives them."""
     from tests.integration.sockets import dialled
     from tests.integration.test_isolation import (
         _converged,
@@ -246,6 +208,58 @@ def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, 
         _stop(plain)
 
 
+def test_the_recording_of_the_run_so_far_opens_and_replays_to_the_live_estimator(stack):
+    """The recorder has recorded since `up`: stopped from the host, its file (in the
+    bind-mounted folder) opens, holds every stream, and replays through the live
+    estimator's code to its published Jacobians."""
+    from sensorimotor.recording import mcapfile, replay
+
+    def recorded() -> float:
+        ok, st = stack.bus.query("recorder/control?format=json", json.dumps({"op": "status"}))
+        assert ok, st
+        return st["seconds"] or 0.0
+
+    # 15 s of it: more than 20 of each stream, the sampled sim/jacobian (2 a second) too
+    # (the stack is healthy within 8 s of `up`)
+    wait_for(lambda: recorded() >= 15.0, 30.0, "15 s recorded")
+    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "stop"}))
+    assert ok, out
+    (path,) = [stack.recordings / os.path.basename(f) for f in out["files"]]
+    info = mcapfile.info(path)
+    assert info["truncated"] is None and info["metadata"]["scene"] == "beam"
+    for topic in ("robot/state", "sensors/camera/features", "estimator/jacobian", "sim/jacobian"):
+        assert info["channels"].get(topic, 0) > 20, (topic, info["channels"])
+    contents = mcapfile.read(path)
+    live = replay.live_of(contents)
+    res = replay.replay_method(contents, live, live.method)
+    enough = 100 if res.live_inputs_parted is None else 20  # (see test_recording.py)
+    why = json.dumps(res.summary(), default=str)
+    assert res.live_compared >= enough and res.live_match <= replay.LIVE_TOLERANCE, why
+    from sensorimotor.recording import report
+
+    out = report.write(path, stack.recordings / "report", ["broyden"])
+    assert out["figures"] == ["error.png", "action.png", "jacobian.png", "nis.png"]
+    assert all((stack.recordings / "report" / f).stat().st_size > 10_000 for f in out["figures"])
+    ok, out = stack.bus.query("recorder/control?format=json", json.dumps({"op": "start"}))
+    assert ok, out
+
+
+def test_the_estimators_state_is_queried_from_the_host(stack):
+    e = estimator(stack)
+    assert e["method"] == "kalman" and e["updates"] > 0
+    assert e["sensors"]["camera"]["updates"] > 0 and len(e["jacobian"]) == 2
+
+
+def test_relocating_the_camera_from_the_host_re_converges(stack):
+    ok, out = stack.bus.query(
+        "sensors/camera/control?format=json",
+        json.dumps({"op": "relocate", "rotate": [0, 0, 0.3], "about": [0.64, 0, 0.3]}),
+    )
+    assert ok, out
+    converged(stack)
+    assert any(e["event"] == "recalibrated" for e in estimator(stack)["events"])
+
+
 def test_camera_to_tracker_swap_re_converges(stack):
     # the operator's half of the swap first (what `sensorimotor swap` sends): the stack
     # adopts only its scene's sensors, and a tracker it was not told of is a stranger
@@ -264,8 +278,10 @@ def test_camera_to_tracker_swap_re_converges(stack):
 
 
 def test_a_crashed_estimator_restarts_and_reloads_its_snapshot(stack):
-    before = estimator(stack)["updates"]
-    time.sleep(6)  # one snapshot period (5 s) at least
+    e = estimator(stack)
+    before, saved = e["updates"], e["snapshots"]["saved"]
+    # a periodic snapshot (every 5 s) saved after `before`
+    wait_for(lambda: estimator(stack)["snapshots"]["saved"] > saved, 15, "a snapshot saved")
     c = stack.container("estimator")
     restarts = c.attrs["RestartCount"]
     # A crash: SIGKILL of the service process (docker-init stays PID 1); the restart

@@ -82,8 +82,11 @@ def two_hosts(client, secure=None):
     bus = Procs("robot", secure=secure)
     bus.endpoint = f"{proto}/127.0.0.1:{compute_port}"
     try:
-        robot.up()
-        compute.up()
+        # both at once: the compute host's router dials the robot's until it answers
+        robot.start()
+        compute.start()
+        robot.wait_healthy()
+        compute.wait_healthy()
         bus.connect(timeout=30)
         compute.bus = bus
         yield robot, compute
