@@ -213,8 +213,12 @@ def test_bridged_stacks_each_follow_their_own_sim(capsys):
                 f"[bridged] sims refused {sa['foreign_commands']} and "
                 f"{sb['foreign_commands']} commands of the other's controller"
             )
-        assert ctl[0]["sim"]["boot"] == est[0]["sim"]["boot"] == sa["boot"]
-        assert ctl[1]["sim"]["boot"] == est[1]["sim"]["boot"] == sb["boot"]
+        # (what each followed, whole, for a failure: once, under the loaded parallel
+        # suite, one of stack b's was None)
+        sims = (sa, sb)
+        followed = [(c["sim"], e["sim"], s["boot"]) for c, e, s in zip(ctl, est, sims, strict=True)]
+        assert ctl[0]["sim"]["boot"] == est[0]["sim"]["boot"] == sa["boot"], followed
+        assert ctl[1]["sim"]["boot"] == est[1]["sim"]["boot"] == sb["boot"], followed
         assert sa["boot"] != sb["boot"]
         # they did meet: each refused the other's
         assert sb["boot"] in ctl[0]["sim"]["refused"] and sa["boot"] in ctl[1]["sim"]["refused"]
