@@ -24,6 +24,7 @@ import secrets
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -37,6 +38,14 @@ from sensorimotor.transport.launch import launch
 
 #: The checkout's root (services/ and shared/ beside each other), when run from one.
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def python(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """``python ARGS`` in the checkout (this interpreter), its output captured: the
+    generated pages' ``--check`` runs."""
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 class NoReply(LookupError):  # noqa: N818 (a condition, not an error of the caller)

@@ -26,12 +26,12 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from sensorimotor import config, defaults, scenes
+from sensorimotor import config, defaults, keys, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import NOT_SENSORS, Keys
@@ -353,11 +353,7 @@ class ControllerService:
         return {"target": self.servo.target.tolist(), "features": self.servo.features}
 
     #: The ops of ``controller/control`` and the fields each takes.
-    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "gains": ("gain", "limit", "damping"),
-        "explore": ("poses", "amplitude", "step", "seed", "key_poses", "settle", "cancel"),
-        "adopt": ("sensor",),
-    }
+    OPS = keys.ops("controller/control")
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
         """``{"gain": .., "limit": .., "damping": ..}`` (op ``gains``, the default): what is

@@ -26,11 +26,11 @@ import logging
 import re
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import zenoh
 
-from sensorimotor import config, defaults, scenes
+from sensorimotor import config, defaults, keys, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
@@ -359,14 +359,7 @@ class EstimatorService:
         }
 
     #: The ops of ``estimator/control`` and the fields each takes.
-    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "reset": ("A0",),
-        "switch": ("method", "params"),
-        "save": ("path",),
-        "load": ("path",),
-        "explore": ("action", "shape"),
-        "adopt": ("sensor",),
-    }
+    OPS = keys.ops("estimator/control")
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
         op = check_request(request, self.OPS)

@@ -24,9 +24,9 @@ import logging
 import re
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
-from sensorimotor import config, scenes
+from sensorimotor import config, keys, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import check_request
@@ -97,12 +97,7 @@ Settings = RecorderSettings
 
 class RecorderService(Tap):
     #: The ops of ``recorder/control`` and the fields each takes.
-    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "start": ("name",),
-        "stop": (),
-        "status": (),
-        "split": (),
-    }
+    OPS = keys.ops("recorder/control")
 
     def __init__(self, settings: RecorderSettings, session):
         self.settings = settings

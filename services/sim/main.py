@@ -25,9 +25,8 @@ import math
 import queue
 import secrets
 import time
-from typing import ClassVar
 
-from sensorimotor import config, defaults, scenes
+from sensorimotor import config, defaults, keys, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.keys import Keys
 from sensorimotor.messages import (
@@ -281,12 +280,7 @@ class Sim:
         }
 
     #: The ops of ``sim/control`` and the fields each takes.
-    OPS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "reset": (),
-        "set": ("params",),
-        "perturb": ("body", "force", "torque", "duration"),
-        "status": (),
-    }
+    OPS = keys.ops("sim/control")
 
     def _control(self, query) -> dict:
         req = parse_request(query.payload.to_bytes() if query.payload is not None else b"")

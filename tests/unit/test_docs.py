@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import ast
 import re
-import subprocess
-import sys
 
-from tests.harness import ROOT
+from tests.harness import ROOT, python
 
 DOCS = ROOT / "docs"
 #: [`name`](../path.py): the function, class or method ``name`` defined in that file.
@@ -43,12 +41,7 @@ def test_every_pointer_in_the_design_names_what_is_there():
 
 
 def test_the_benchmarks_page_is_what_the_results_say():
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "report.py"), "--check"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    out = python(str(ROOT / "bench" / "report.py"), "--check")
     assert out.returncode == 0, out.stdout + out.stderr
 
 

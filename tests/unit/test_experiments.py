@@ -15,6 +15,7 @@ import pytest
 from experiments import __main__ as runner
 from experiments._common import Number, Result, relative_error, settled, spread
 from experiments._maps import PlanarMap
+from tests.harness import python
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -117,10 +118,5 @@ def test_the_quick_run_produces_every_figure_and_number(tmp_path, number):
 
 
 def test_the_results_page_is_what_the_json_says():
-    proc = subprocess.run(
-        [sys.executable, "-m", "experiments.page", "--check"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    )
+    proc = python("-m", "experiments.page", "--check")
     assert proc.returncode == 0, proc.stderr

@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from sensorimotor import keys
 from sensorimotor.maths import quat2mat, rotmat
 from sensorimotor.messages import MAX_TEXT, Features, check_request
 from sensorimotor.perception.shape import NoMeasurement
@@ -341,7 +342,7 @@ class Sensor:
         raise ValueError(f"op: {op!r} has no handler")  # an op in ``ops`` left unwritten
 
     #: The ops of ``sensors/<id>/control`` and the fields each takes.
-    ops: ClassVar[dict[str, tuple[str, ...]]] = {"set": ("rate", "latency", "dropout", "noise")}
+    ops = keys.ops("sensors/<sensor>/control", only=("set",))
 
     def close(self) -> None:
         """Release what the sensor holds (a renderer)."""
@@ -426,10 +427,7 @@ class _Extrinsics:
         m = self.mirror.scene.model
         return m.cam_pos[self._cam].copy(), m.cam_quat[self._cam].copy()
 
-    ops: ClassVar[dict[str, tuple[str, ...]]] = {
-        **Sensor.ops,
-        "relocate": ("pos", "quat", "shift", "rotate", "about", "announce"),
-    }
+    ops = keys.ops("sensors/<sensor>/control", only=("set", "relocate"))
 
     def control(self, request):
         if check_request(request, self.ops) == "relocate":
