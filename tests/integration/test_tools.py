@@ -83,6 +83,8 @@ def test_with_no_stack_the_cli_says_so_in_one_line():
 
 @pytest.mark.slow
 def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
+    import os
+    import select
     import signal
     import time
 
@@ -106,11 +108,18 @@ def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        text=True,
     )
-    time.sleep(6.0)
+    # Ctrl-C once it has drawn four frames (three whole ones), not after a fixed wait
+    clear, seen = b"\033[H\033[J", b""
+    deadline = time.monotonic() + 30
+    while seen.count(clear) < 4 and time.monotonic() < deadline:
+        if select.select([watch.stdout], [], [], 0.5)[0]:
+            if not (chunk := os.read(watch.stdout.fileno(), 65536)):
+                break
+            seen += chunk
     watch.send_signal(signal.SIGINT)
-    out, err = watch.communicate(timeout=30)
+    rest, err = watch.communicate(timeout=30)
+    out, err = (seen + rest).decode(), err.decode()
     assert watch.returncode == 130, err
     frames = out.split("\033[H\033[J")[1:]
     assert len(frames) >= 2, out

@@ -402,8 +402,12 @@ def test_up_keeps_what_was_learnt_across_a_sigkill(port, capsys):
                 break
             assert time.monotonic() < deadline, before
             time.sleep(0.5)
-        time.sleep(5.5)  # one more snapshot, of what it holds now
-        before = _estimator(endpoint, "keeps")
+        # one more snapshot, of what it holds now: killed as soon as it is saved (the
+        # snapshot a SIGKILL leaves is then as close to `before` as it gets)
+        saved = before["snapshots"]["saved"]
+        while (before := _estimator(endpoint, "keeps"))["snapshots"]["saved"] == saved:
+            assert time.monotonic() < deadline + 10, before
+            time.sleep(0.1)
         pid = _child_running(proc.pid, "services.estimator.main")
         os.kill(pid, signal.SIGKILL)
         deadline = time.monotonic() + 40
