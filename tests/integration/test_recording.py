@@ -91,6 +91,28 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
     ok, rec = control(procs, op="status")
     counted["recorder_overruns"] = rec.get("overruns")
 
+    # a name outside the folder is refused; a recorder killed mid-run leaves a file
+    # that reads to its last complete chunk
+    ok, reply = control(procs, op="start", name="../escape")
+    assert not ok and reply["error"].startswith("name:"), reply
+    ok, reply = control(procs, op="start", name="killed")
+    assert ok and reply["path"] == str(tmp_path / "killed.mcap"), reply
+    # (chunks close at least every second: wait for a few on disk)
+    wait_for(lambda: control(procs, op="status")[1]["bytes"] > 30_000, 60, "chunks on disk")
+    procs.procs["recorder"].send_signal(signal.SIGKILL)
+    procs.procs["recorder"].wait(10)
+    torn = mcapfile.read(tmp_path / "killed.mcap")
+    assert torn.truncated is not None
+    states = [r for r in torn.records if r.topic == "robot/state"]
+    assert len(states) >= 30, torn.topics()
+    from sensorimotor.messages import decode
+
+    seqs = [decode("robot_state", r.data).seq for r in states]
+    assert seqs == sorted(seqs)
+    # What follows reads the files alone: the lockstep stack, left running, took a core
+    # from the replays and the report (and from the tests beside this one).
+    procs.stop_services()
+
     # what it holds: every stream, its views, the sampled truth and states
     info = mcapfile.info(first)
     assert info["truncated"] is None and info["metadata"]["scene"] == "planar"
@@ -153,22 +175,3 @@ def test_a_recorded_run_replays_to_the_live_estimators_jacobians(procs, tmp_path
         assert (tmp_path / "report" / name).stat().st_size > 1000, name
     out = cli(None, "info", str(first))
     assert out.returncode == 0 and "sensors/tracker/features" in out.stdout, out.stderr
-
-    # a name outside the folder is refused; a recorder killed mid-run leaves a file
-    # that reads to its last complete chunk
-    ok, reply = control(procs, op="start", name="../escape")
-    assert not ok and reply["error"].startswith("name:"), reply
-    ok, reply = control(procs, op="start", name="killed")
-    assert ok and reply["path"] == str(tmp_path / "killed.mcap"), reply
-    # (chunks close at least every second: wait for a few on disk)
-    wait_for(lambda: control(procs, op="status")[1]["bytes"] > 30_000, 60, "chunks on disk")
-    procs.procs["recorder"].send_signal(signal.SIGKILL)
-    procs.procs["recorder"].wait(10)
-    torn = mcapfile.read(tmp_path / "killed.mcap")
-    assert torn.truncated is not None
-    states = [r for r in torn.records if r.topic == "robot/state"]
-    assert len(states) >= 30, torn.topics()
-    from sensorimotor.messages import decode
-
-    seqs = [decode("robot_state", r.data).seq for r in states]
-    assert seqs == sorted(seqs)
