@@ -10,6 +10,7 @@ router, 119 of them out of order, and either controller's commands reached eithe
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import signal
@@ -50,17 +51,31 @@ def _states(
     endpoint: str, seconds: float, conf=None, robot: str = ROBOT
 ) -> list[tuple[str | None, int]]:
     """(boot, seq) of every robot state the router at ``endpoint`` carries for ``seconds``."""
-    got: list[tuple[str | None, int]] = []
+    return _states_of([endpoint], seconds, conf, robot)[0]
 
-    def on(sample):
-        m = decode("robot_state", sample.payload.to_bytes())
-        got.append((m["boot"], m.seq))
 
-    with zenoh.open(conf or client_config(endpoint)) as s:
-        sub = s.declare_subscriber(f"sensorimotor/{robot}/robot/state", on)
+def _states_of(
+    endpoints: list[str], seconds: float, conf=None, robot: str = ROBOT
+) -> list[list[tuple[str | None, int]]]:
+    """:func:`_states` of each router, over the same ``seconds``."""
+    got: list[list[tuple[str | None, int]]] = [[] for _ in endpoints]
+
+    def on(into):
+        def put(sample):
+            m = decode("robot_state", sample.payload.to_bytes())
+            into.append((m["boot"], m.seq))
+
+        return put
+
+    with contextlib.ExitStack() as stack:
+        subs = []
+        for endpoint, into in zip(endpoints, got, strict=True):
+            s = stack.enter_context(zenoh.open(conf or client_config(endpoint)))
+            subs.append(s.declare_subscriber(f"sensorimotor/{robot}/robot/state", on(into)))
         time.sleep(seconds)
-        sub.undeclare()
-    return list(got)
+        for sub in subs:
+            sub.undeclare()
+    return [list(g) for g in got]
 
 
 def _out_of_order(states: list[tuple[str | None, int]]) -> int:
@@ -128,7 +143,7 @@ def test_two_ups_of_one_robot_side_by_side_never_cross(tmp_path, capsys):
     try:
         reached = [_converged(f"tcp/127.0.0.1:{p}", 90) for p in ports]
         routers = [_router_pid(u) for u in ups]
-        states = [_states(f"tcp/127.0.0.1:{p}", 3.0) for p in ports]
+        states = _states_of([f"tcp/127.0.0.1:{p}" for p in ports], 3.0)
         outbound = [dialled(pid, {p}) for pid, p in zip(routers, ports, strict=True)]
         boots = [{b for b, _ in s} for s in states]
         with capsys.disabled():

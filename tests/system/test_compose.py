@@ -175,7 +175,7 @@ def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, 
         _converged,
         _out_of_order,
         _router_pid,
-        _states,
+        _states_of,
         _stop,
         _up,
     )
@@ -186,7 +186,7 @@ def test_a_plain_stack_beside_the_compose_one_never_crosses_it(stack, tmp_path, 
         _converged(f"tcp/127.0.0.1:{port}", 90, robot="robot")
         converged(stack)
         ends = {"compose": stack.bus.endpoint, "plain": f"tcp/127.0.0.1:{port}"}
-        states = {k: _states(e, 3.0, robot="robot") for k, e in ends.items()}
+        states = dict(zip(ends, _states_of(list(ends.values()), 3.0, robot="robot"), strict=True))
         router = stack.container("router").attrs["State"]["Pid"]
         outbound = {
             "compose": dialled(router, {7447}),
