@@ -41,7 +41,9 @@ days=825
 identities=$(PYTHONPATH="$root/shared" python3 -c 'from sensorimotor.secure import IDENTITIES; print(" ".join(IDENTITIES))')
 
 echo "CA: $out/ca.pem"
-openssl req -x509 -newkey rsa:3072 -sha256 -nodes -days "$days" \
+# ECDSA P-256 keys (rustls, under Zenoh's TLS, takes them): 0.9 s for the set, where RSA
+# (3072 for the CA, 2048 for each identity) took 4.4 s of CPU, and smaller handshakes.
+openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -sha256 -nodes -days "$days" \
   -keyout ca.key -out ca.pem -subj "/CN=sensorimotor CA" 2>/dev/null
 for id in $identities; do
   san="DNS:$id"
@@ -51,7 +53,7 @@ for id in $identities; do
       if [[ "$h" =~ ^[0-9.]+$ ]]; then san="$san,IP:$h"; else san="$san,DNS:$h"; fi
     done
   fi
-  openssl req -newkey rsa:2048 -sha256 -nodes -keyout "$id.key" -out "$id.csr" \
+  openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -sha256 -nodes -keyout "$id.key" -out "$id.csr" \
     -subj "/CN=$id" 2>/dev/null
   printf 'subjectAltName=%s\nextendedKeyUsage=serverAuth,clientAuth\n' "$san" > "$id.ext"
   openssl x509 -req -sha256 -days "$days" -in "$id.csr" -CA ca.pem -CAkey ca.key \
