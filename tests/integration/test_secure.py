@@ -44,28 +44,45 @@ def stack(secrets):
 
 def refused(conf: zenoh.Config) -> bool:
     """Whether opening a session with ``conf`` fails (within its connect timeout)."""
-    conf.insert_json5("connect/timeout_ms", "1500")
-    try:
-        zenoh.open(conf).close()
-    except zenoh.ZError:
-        return True
-    return False
+    return refusals(it=conf)["it"]
+
+
+def refusals(**confs: zenoh.Config) -> dict[str, bool]:
+    """:func:`refused` of each of ``confs``, by name, tried at once: a refusal takes the
+    whole connect timeout (1.5 s; Zenoh retries until it), one after the other 1.5 s
+    each."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def fails(conf: zenoh.Config) -> bool:
+        conf.insert_json5("connect/timeout_ms", "1500")
+        try:
+            zenoh.open(conf).close()
+        except zenoh.ZError:
+            return True
+        return False
+
+    with ThreadPoolExecutor(len(confs)) as pool:
+        return dict(zip(confs, pool.map(fails, confs.values()), strict=True))
 
 
 def test_only_authenticated_tls_clients_connect(stack, secrets):
     assert not refused(client_config(stack.endpoint, secrets / "observer.json5"))
     # No certificate, no password: the TLS handshake (client certificates required) fails.
-    assert refused(client_config(stack.endpoint))
+    no_certificate = client_config(stack.endpoint)
     # The observer's certificate with a wrong password: the login fails.
-    conf = client_config(stack.endpoint, secrets / "observer.json5")
-    conf.insert_json5("transport/auth/usrpwd/password", '"guess"')
-    assert refused(conf)
+    wrong_password = client_config(stack.endpoint, secrets / "observer.json5")
+    wrong_password.insert_json5("transport/auth/usrpwd/password", '"guess"')
     # Another identity's password with the observer's certificate: still an observer's
     # certificate, and the ACL's subjects want both to match, so no rights (see below);
     # plain TCP to the TLS port: refused.
     plain = f"tcp/127.0.0.1:{stack.port}"
-    assert refused(client_config(plain, secrets / "operator.json5"))
-    assert refused(client_config(plain))
+    tried = refusals(
+        no_certificate=no_certificate,
+        wrong_password=wrong_password,
+        plain_with_a_password=client_config(plain, secrets / "operator.json5"),
+        plain=client_config(plain),
+    )
+    assert tried == dict.fromkeys(tried, True)
 
 
 def _rejected(stack) -> int:

@@ -19,7 +19,7 @@ import pytest
 from sensorimotor.messages import encode
 from tests.harness import LocalStack, client_config
 from tests.integration.conftest import ROOT, wait_for
-from tests.integration.test_secure import refused
+from tests.integration.test_secure import refusals
 from tests.system.test_compose import IMAGE, Stack, converged, engine, running
 from tests.system.test_multihost import two_hosts
 
@@ -68,14 +68,17 @@ def test_the_secure_stack_is_healthy_and_converges_over_tls(secure):
 
 def test_a_rogue_client_is_refused(secure):
     # no credentials, or plain TCP to the TLS port: no session at all
-    assert refused(client_config(secure.bus.endpoint))
-    assert refused(client_config(f"tcp/127.0.0.1:{secure.port}"))
-    # an observer's session: its command never reaches the sim, its control is refused
+    tried = refusals(
+        no_certificate=client_config(secure.bus.endpoint),
+        plain=client_config(f"tcp/127.0.0.1:{secure.port}"),
+    )
+    assert tried == dict.fromkeys(tried, True)
     # An observer's session: its commands never reach the sim (non-finite ones, which
     # the sim would refuse and count), its control query is refused at once.  The
-    # controller is stopped meanwhile: in realtime the sim applies (and so refuses) only
-    # the latest command of each period, and the controller's own would supersede them.
-    secure.run("stop", "controller")
+    # controller is paused meanwhile (docker pause: frozen, its session and token kept):
+    # in realtime the sim applies (and so refuses) only the latest command of each
+    # period, and the controller's own would supersede them.
+    secure.run("pause", "controller")
     bad = msgpack.packb(
         {
             **msgpack.unpackb(encode("command", t=0.0, seq=1, source="evil", u=np.zeros(4))),
@@ -97,9 +100,8 @@ def test_a_rogue_client_is_refused(secure):
             s.put(secure.bus.key("robot/command"), bad)
             time.sleep(0.1)
     wait_for(lambda: _rejected(secure) > before, 5.0, "the controller's commands")
-    secure.run("start", "controller")
-    secure.wait_healthy("controller")
-    # (it starts where it stopped, at the target: e₀ is noise, so its own test, which
+    secure.run("unpause", "controller")
+    # (it resumes where it was, at the target: e₀ is noise, so its own test, which
     # counts the noise floor, says converged)
     wait_for(lambda: _status(secure) == "converged", 60.0, "the controller back")
 
