@@ -22,6 +22,7 @@ import pytest
 
 from sensorimotor.cli import compose_command
 from tests.conftest import free_port
+from tests.harness import NoReply
 from tests.integration.conftest import ROOT, Procs, wait_for
 from tests.integration.conftest import converged as wait_converged
 
@@ -141,6 +142,16 @@ def estimator(s):
     ok, st = s.bus.query("estimator/state?format=json")
     assert ok, st
     return st
+
+
+def answered(s, key: str) -> dict | None:
+    """The JSON reply on ``key``, or None while nothing answers (a service starting: its
+    container's health check comes only 5 s after its start)."""
+    try:
+        ok, st = s.bus.query(f"{key}?format=json", timeout=2.0)
+    except NoReply:
+        return None
+    return st if ok else None
 
 
 def converged(s, timeout=90.0, fraction=0.05):
@@ -299,8 +310,7 @@ def test_a_crashed_estimator_restarts_and_reloads_its_snapshot(stack):
     while stack.container("estimator").attrs["RestartCount"] == restarts:
         assert time.monotonic() < deadline, "the estimator was not restarted"
         time.sleep(0.5)
-    stack.wait_healthy("estimator")
-    e = estimator(stack)
+    e = wait_for(lambda: answered(stack, "estimator/state"), 60, "the estimator back")
     assert e["snapshots"]["loaded"] == 1 and e["updates"] >= before
     converged(stack)
 
@@ -317,8 +327,8 @@ def test_docker_kill_then_start_reloads_the_snapshot(stack):
     assert ok, saved
     before = saved["updates"]
     stack.container("estimator").kill()
-    stack.up("estimator")
-    e = estimator(stack)
+    stack.start("estimator")
+    e = wait_for(lambda: answered(stack, "estimator/state"), 60, "the estimator back")
     assert e["snapshots"]["loaded"] == 1 and e["updates"] >= before
     stack.bus.client.put(stack.bus.key("controller/target"), json.dumps({"target": [-5.0, -0.2]}))
     converged(stack)
