@@ -16,7 +16,7 @@ pixel.  Â starts from the true Jacobian rotated by 35° and scaled by 0.6.  At 
 
 from __future__ import annotations
 
-from itertools import pairwise
+from itertools import chain, pairwise
 
 import numpy as np
 
@@ -49,38 +49,61 @@ ROLL = np.radians(30.0)
 
 
 def one(gain: float, sigma: float, seed: int, change: int = CHANGE, after: int = AFTER) -> dict:
+    """A walk of ``change + after`` steps (the camera rolled at ``change``) with
+    Broyden's rule at ``gain`` learning from features with noise ``sigma``."""
+    return walk([(gain, sigma)], seed, change, after)[0]
+
+
+def walk(specs, seed: int, change: int = CHANGE, after: int = AFTER) -> list[dict]:
+    """:func:`one` of each (gain, sigma) of ``specs``, all on one walk: the walk and the
+    noise's draws come from the seed's generator alone (σ scales the same draws), so
+    each sees exactly what a walk of its own would have shown it, and the map and its
+    truth are evaluated once a step, not once each."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
-    est = Broyden(2, 2, gain=gain, A0=crude(pm.jacobian(x0)), min_step=0.0)
-    y = pm.features(x0) + sigma * rng.standard_normal(2)
-    errors, secant = [], []
+    A0 = crude(pm.jacobian(x0))
+    ests = [Broyden(2, 2, gain=gain, A0=A0.copy(), min_step=0.0) for gain, _ in specs]
+    sigmas = np.array([sigma for _, sigma in specs])
+    # every spec's features: the truth plus its σ times the step's draw, one row each
+    y = pm.features(x0) + sigmas[:, None] * rng.standard_normal(2)
+    errors = [[] for _ in specs]
+    secant = [[] for _ in specs]
     for t, (u, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, change + after)):
         if t == change:
             pm.rotate = ROLL
-        y_new = pm.features(x) + sigma * rng.standard_normal(2)
-        delta = y_new - y
-        y = y_new
-        if u @ u > 0:
-            est.update(u, delta)
-            secant.append(float(np.linalg.norm(est.jacobian @ u - delta) / np.linalg.norm(delta)))
-        errors.append(relative_error(est.jacobian, pm.jacobian(x)))
-    e = np.array(errors)
-    steady = float(e[change - STEADY : change].mean())
-    return {
-        "gain": gain,
-        "sigma": sigma,
-        "error": steady,
-        "lag": recovery(e, change, steady),
-        "secant": float(np.median(secant)),
-        "curve": e[change - 100 : change + 200].tolist(),
-    }
+        y_new = pm.features(x) + sigmas[:, None] * rng.standard_normal(2)
+        delta, y = y_new - y, y_new
+        A = pm.jacobian(x)
+        for i, est in enumerate(ests):
+            if u @ u > 0:
+                est.update(u, delta[i])
+                secant[i].append(
+                    float(np.linalg.norm(est.jacobian @ u - delta[i]) / np.linalg.norm(delta[i]))
+                )
+            errors[i].append(relative_error(est.jacobian, A))
+    out = []
+    for (gain, sigma), e, sec in zip(specs, errors, secant, strict=True):
+        e = np.array(e)
+        steady = float(e[change - STEADY : change].mean())
+        out.append(
+            {
+                "gain": gain,
+                "sigma": sigma,
+                "error": steady,
+                "lag": recovery(e, change, steady),
+                "secant": float(np.median(sec)),
+                "curve": e[change - 100 : change + 200].tolist(),
+            }
+        )
+    return out
 
 
 def run(ctx: Context) -> Result:
     change, after = ctx.pick((CHANGE, AFTER), (QUICK_CHANGE, QUICK_AFTER))
-    jobs = [(g, s, seed, change, after) for s in SIGMAS for g in GAINS for seed in ctx.report_seeds]
-    runs = ctx.map(one, jobs, "explorations")
+    specs = [(g, s) for s in SIGMAS for g in GAINS]
+    jobs = [(specs, seed, change, after) for seed in ctx.report_seeds]
+    runs = [*chain(*ctx.map(walk, jobs, "walks"))]
 
     def pick(g, s, key):
         return spread([r[key] for r in runs if r["gain"] == g and r["sigma"] == s])

@@ -16,6 +16,8 @@ its defaults with the noise declared.
 
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 from experiments._common import (
@@ -81,18 +83,31 @@ def tour(method: str, param, seed: int, schedule=("A", "B", "A"), roll_at=None) 
     """Walk the regions of ``schedule``, :data:`PHASE` steps each; ``roll_at`` (a step)
     rolls the camera 20° there.  Returns the error at the current pose per step, and
     what is held for A at the start of each phase."""
+    return tours([(method, param)], seed, schedule, roll_at)[0]
+
+
+def tours(specs, seed: int, schedule=("A", "B", "A"), roll_at=None) -> list[dict]:
+    """:func:`tour` of each (method, param) of ``specs``, all on one walk: the walk and
+    the noise draw from the seed's generator alone, never from an estimator, so each
+    sees exactly what a tour of its own would have shown it (and the map and its truth
+    are evaluated once a step, not once each)."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     lo, hi = region(schedule[0])
     x = 0.5 * (lo + hi)
     A_true = pm.jacobian(x)
-    est = make(method, param, crude(A_true))
+    ests = [make(method, param, crude(A_true)) for method, param in specs]
     g = np.linspace(0, 1, 5)
     lo_a, hi_a = region("A")
     tests = [lo_a + (hi_a - lo_a) * np.array([a, b]) for a in g for b in g]
-    y = pm.features(x) + SIGMA * rng.standard_normal(2)
-    est.observe(np.zeros(2), y / SCALE, x=x)
-    errors, held, t = [], [], 0
+
+    def observe(u, x):
+        y = pm.features(x) + SIGMA * rng.standard_normal(2)
+        for est in ests:
+            est.observe(u, y / SCALE, x=x)
+
+    observe(np.zeros(2), x)
+    errors, held, t = [[] for _ in ests], [[] for _ in ests], 0
     for name in schedule:
         lo, hi = region(name)
         if not np.all((x >= lo) & (x <= hi)):  # move into the region first
@@ -101,19 +116,22 @@ def tour(method: str, param, seed: int, schedule=("A", "B", "A"), roll_at=None) 
                 d = target - x
                 u = d * min(1.0, STEP / np.linalg.norm(d))
                 x = x + u
-                y = pm.features(x) + SIGMA * rng.standard_normal(2)
-                est.observe(u, y / SCALE, x=x)
-        held.append(held_error(est, pm, tests))
+                observe(u, x)
+        for h, est in zip(held, ests, strict=True):
+            h.append(held_error(est, pm, tests))
         for u, x_t in random_walk(rng, x, lo, hi, STEP, PHASE):
             x = x_t
             if roll_at is not None and t == roll_at:
                 pm.rotate = np.radians(20.0)
-            y = pm.features(x) + SIGMA * rng.standard_normal(2)
-            est.observe(u, y / SCALE, x=x)
-            A = est.jacobian_at(x)
-            errors.append(relative_error(np.asarray(A) * SCALE, pm.jacobian(x)))
+            observe(u, x)
+            A = pm.jacobian(x)
+            for e, est in zip(errors, ests, strict=True):
+                e.append(relative_error(np.asarray(est.jacobian_at(x)) * SCALE, A))
             t += 1
-    return {"method": method, "param": param, "seed": seed, "errors": errors, "held": held}
+    return [
+        {"method": method, "param": param, "seed": seed, "errors": e, "held": h}
+        for (method, param), e, h in zip(specs, errors, held, strict=True)
+    ]
 
 
 def score(run: dict) -> float:
@@ -124,23 +142,24 @@ def score(run: dict) -> float:
 
 def tune(ctx: Context, score) -> dict:
     """Each tunable method's best parameter on the tuning seeds, by ``score(run)``."""
+    specs = [(m, v) for m in METHODS if m in GRID for v in GRID[m][1]]
+    runs = [*chain(*ctx.map(tours, [(specs, s) for s in ctx.tune_seeds], "tuning"))]
     best = {}
     for method in METHODS:
         if method not in GRID:
             best[method] = None
             continue
         values = GRID[method][1]
-        jobs = [(method, v, s) for v in values for s in ctx.tune_seeds]
-        runs = ctx.map(tour, jobs, f"tuning {method}")
-        means = {v: np.mean([score(r) for r in runs if r["param"] == v]) for v in values}
+        mine = [r for r in runs if r["method"] == method]
+        means = {v: np.mean([score(r) for r in mine if r["param"] == v]) for v in values}
         best[method] = min(means, key=means.get)
     return best
 
 
 def run(ctx: Context) -> Result:
     best = tune(ctx, score)
-    jobs = [(m, best[m], s) for m in METHODS for s in ctx.report_seeds]
-    runs = ctx.map(tour, jobs, "tours")
+    specs = [(m, best[m]) for m in METHODS]
+    runs = [*chain(*ctx.map(tours, [(specs, s) for s in ctx.report_seeds], "tours"))]
     by = {m: [r for r in runs if r["method"] == m] for m in METHODS}
     held = {m: spread([r["held"][-1] for r in by[m]]) for m in METHODS}
     first = {

@@ -18,6 +18,8 @@ estimator's scaled units.  Every :data:`EVERY` samples:
 
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 from experiments._common import (
@@ -44,77 +46,95 @@ NOISE = np.array([0.05, 0.005])  # the beam tracker's σ: 1/m, rad
 LOCAL_BOUND = 0.3  # local error counted as learned
 
 
-def one(method: str, seed: int, samples: int) -> dict:
+def walk(seed: int, samples: int) -> list[dict]:
+    """One random walk of ``samples`` steps, every method of :data:`METHODS` learning
+    from it.  The walk and the noise draw from the seed's generator alone, never from an
+    estimator, so each method sees exactly what a walk of its own would have shown it
+    (and the physics, the sensing and the ground truth are run once, not once each)."""
     sc = make_scene("beam")
     scale = np.asarray(BeamScene.feature_set().scale)
     rng = np.random.default_rng(seed)
-    est = estimation.build(
-        method,
-        np.zeros((2, 4)),
-        priors=BeamScene.priors,
-        noise=(NOISE / scale) ** 2,
-        features=["kappa", "theta"],
-    )
+    ests = {
+        m: estimation.build(
+            m,
+            np.zeros((2, 4)),
+            priors=BeamScene.priors,
+            noise=(NOISE / scale) ** 2,
+            features=["kappa", "theta"],
+        )
+        for m in METHODS
+    }
     step = 0.5 * np.asarray(BeamScene.max_step)
 
     def measure():
         return (sc.features() + NOISE * rng.standard_normal(2)) / scale
 
     x = sc.x_target.copy()
-    est.observe(np.zeros(4), measure(), x=x)
-    counts, glob, local, visited = [], [], [], []
+    y = measure()
+    for est in ests.values():
+        est.observe(np.zeros(4), y, x=x)
+    counts, visited = [], []
+    glob = {m: [] for m in METHODS}
+    local = {m: [] for m in METHODS}
     for k in range(1, samples + 1):
         d = rng.standard_normal(4)
         report = sc.command(step * d / np.abs(d).max())
         sc.step()
         x = sc.x_target.copy()
-        est.observe(report.u, measure(), x=x)
+        y = measure()
+        for est in ests.values():
+            est.observe(report.u, y, x=x)
         if k % EVERY == 0:
+            A = sc.ground_truth_jacobian()
+            for m, est in ests.items():
 
-            def held(xt):
-                return np.asarray(est.jacobian_at(xt))
+                def held(xt, est=est):
+                    return np.asarray(est.jacobian_at(xt))
 
-            if visited:
-                glob.append(
-                    float(
-                        np.mean(
-                            [
-                                relative_error(held(xv) * scale[:, None], A, scale)
-                                for xv, A in visited
-                            ]
+                if visited:
+                    glob[m].append(
+                        float(
+                            np.mean(
+                                [
+                                    relative_error(held(xv) * scale[:, None], Av, scale)
+                                    for xv, Av in visited
+                                ]
+                            )
                         )
                     )
-                )
-            A = sc.ground_truth_jacobian()
-            local.append(relative_error(held(x) * scale[:, None], A, scale))
+                local[m].append(relative_error(held(x) * scale[:, None], A, scale))
             visited.append((x, A))
             counts.append(k)
-    # How much the truth varies within one unit's cell: pairs of visited poses that
-    # the same unit wins, their true Jacobians' relative difference (the units' limit).
-    spread_in_cell = None
-    if hasattr(est, "winner"):
-        win = [est.winner(xv) for xv, _ in visited]
-        d = [
-            relative_error(visited[i][1], visited[j][1], scale)
-            for i in range(len(visited))
-            for j in range(i + 1, len(visited))
-            if win[i] == win[j]
-        ]
-        spread_in_cell = float(np.median(d)) if d else None
-    return {
-        "method": method,
-        "seed": seed,
-        "samples": counts,
-        "global": glob,
-        "local": local,
-        "in_cell": spread_in_cell,
-    }
+    out = []
+    for m, est in ests.items():
+        # How much the truth varies within one unit's cell: pairs of visited poses that
+        # the same unit wins, their true Jacobians' relative difference (its limit).
+        spread_in_cell = None
+        if hasattr(est, "winner"):
+            win = [est.winner(xv) for xv, _ in visited]
+            d = [
+                relative_error(visited[i][1], visited[j][1], scale)
+                for i in range(len(visited))
+                for j in range(i + 1, len(visited))
+                if win[i] == win[j]
+            ]
+            spread_in_cell = float(np.median(d)) if d else None
+        out.append(
+            {
+                "method": m,
+                "seed": seed,
+                "samples": counts,
+                "global": glob[m],
+                "local": local[m],
+                "in_cell": spread_in_cell,
+            }
+        )
+    return out
 
 
 def run(ctx: Context) -> Result:
     samples = ctx.pick(2000, 1000)
-    jobs = [(m, s, samples) for m in METHODS for s in ctx.report_seeds]
-    runs = ctx.map(one, jobs, "explorations")
+    runs = [*chain(*ctx.map(walk, [(s, samples) for s in ctx.report_seeds], "walks"))]
     by = {m: [r for r in runs if r["method"] == m] for m in METHODS}
     counts = np.array(runs[0]["samples"])
 

@@ -16,6 +16,7 @@ Grids and Broyden's Γ are claim 4's, tuned the same way on the tuning seeds.
 from __future__ import annotations
 
 import inspect
+from itertools import chain
 
 import numpy as np
 
@@ -54,13 +55,17 @@ def run(ctx: Context) -> Result:
     P = c4.PHASE
     # γ_V/γ, tuned: the mean error after the roll plus that held for A on return
     grid = best["combined"]
+    specs = [("combined", {"grid": grid, "instant_weight": w}) for w in WEIGHTS]
+    mem = [*chain(*ctx.map(c4.tours, [(specs, s) for s in ctx.tune_seeds], "tuning γ_V"))]
+    ada = [*chain(*ctx.map(c4.tours, [(specs, s, ("A", "A"), P) for s in ctx.tune_seeds]))]
     score = {}
     for w in WEIGHTS:
-        p = {"grid": grid, "instant_weight": w}
-        mem = ctx.map(c4.tour, [("combined", p, s) for s in ctx.tune_seeds], f"tuning γ_V {w:g}")
-        ada = ctx.map(c4.tour, [("combined", p, s, ("A", "A"), P) for s in ctx.tune_seeds])
-        score[w] = np.mean([r["held"][-1] for r in mem]) + np.mean(
-            [np.mean(r["errors"][P : P + 100]) for r in ada]
+
+        def of(runs, w=w):
+            return [r for r in runs if r["param"]["instant_weight"] == w]
+
+        score[w] = np.mean([r["held"][-1] for r in of(mem)]) + np.mean(
+            [np.mean(r["errors"][P : P + 100]) for r in of(ada)]
         )
     weight = min(score, key=score.get)
     params = {m: best.get(m) for m in METHODS}
@@ -68,13 +73,13 @@ def run(ctx: Context) -> Result:
     kind = {m: m.split(",")[0] for m in METHODS}
 
     def tours(*extra):
-        jobs = [(kind[m], params[m], s, *extra) for m in METHODS for s in ctx.report_seeds]
-        out = ctx.map(c4.tour, jobs, "adaptation tours" if extra else "memory tours")
-        for (m, *_), r in zip(
-            [(m, s) for m in METHODS for s in ctx.report_seeds], out, strict=True
-        ):
-            r["method"] = m
-        return out
+        specs = [(kind[m], params[m]) for m in METHODS]
+        jobs = [(specs, s, *extra) for s in ctx.report_seeds]
+        walks = ctx.map(c4.tours, jobs, "adaptation tours" if extra else "memory tours")
+        for w in walks:
+            for m, r in zip(METHODS, w, strict=True):
+                r["method"] = m
+        return [*chain(*walks)]
 
     memory, adapt = tours(), tours(("A", "A"), P)
     held = {m: spread([r["held"][-1] for r in memory if r["method"] == m]) for m in METHODS}

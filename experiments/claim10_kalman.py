@@ -18,6 +18,8 @@ the steps after :data:`WARMUP`; jitter, the RMS change of Â per step relative t
 
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 from experiments._common import Context, Number, Result, pyplot, relative_error, save_figure, spread
@@ -41,57 +43,79 @@ VARIANTS = ("broyden", "kalman", "kalman, under-declared")
 
 
 def one(variant: str, sigma: float, seed: int, gain: float = 0.3, steps: int = STEPS) -> dict:
+    """A walk of ``steps`` steps, two sensors (b: every third step, twice the noise)
+    measuring with noise ``sigma`` and ``variant`` fusing them."""
+    return walk([(variant, sigma, gain)], seed, steps)[0]
+
+
+def walk(specs, seed: int, steps: int = STEPS) -> list[dict]:
+    """:func:`one` of each (variant, sigma, gain) of ``specs``, all on one walk: the walk
+    and the noise's draws come from the seed's generator alone (σ scales the same
+    draws), so each sees exactly what a walk of its own would have shown it, and the
+    map and its truth are evaluated once a step, not once each."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
     A0 = crude(pm.jacobian(x0)) / SCALE
-    sig = np.array([sigma, B_NOISE * sigma]) / SCALE  # per row, scaled
-    declared = (sig / UNDER) ** 2 if "under" in variant else sig**2
-    if variant == "broyden":
-        est = estimation.build(
-            "broyden", A0, priors=PlanarScene.priors, noise=declared, params={"gain": gain}
-        )
-    else:
-        est = estimation.build("kalman", A0, priors=PlanarScene.priors, noise=declared)
+    runs = []
+    for variant, sigma, gain in specs:
+        sig = np.array([sigma, B_NOISE * sigma]) / SCALE  # per row, scaled
+        declared = (sig / UNDER) ** 2 if "under" in variant else sig**2
+        if variant == "broyden":
+            est = estimation.build(
+                "broyden",
+                A0.copy(),
+                priors=PlanarScene.priors,
+                noise=declared,
+                params={"gain": gain},
+            )
+        else:
+            est = estimation.build("kalman", A0.copy(), priors=PlanarScene.priors, noise=declared)
+        runs.append({"est": est, "sig": sig, "declared": declared, "errors": [], "jumps": []})
+        runs[-1]["A_prev"] = np.array(est.jacobian)
     last = [x0.copy(), x0.copy()]  # each sensor's pose at its last measurement
-    errors, jumps, A_prev = [], [], np.array(est.jacobian)
     for t, (_, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, steps)):
         y = pm.features(x) / SCALE
         for i in (0, 1):
             if i == 1 and t % B_EVERY:
                 continue
-            z = y[i] + sig[i] * rng.standard_normal()
-            est.observe(x - last[i], [z], rows=[i], noise=[declared[i]])
+            n = rng.standard_normal()
+            for r in runs:
+                z = y[i] + r["sig"][i] * n
+                r["est"].observe(x - last[i], [z], rows=[i], noise=[r["declared"][i]])
             last[i] = x.copy()
         A_true = pm.jacobian(x) / SCALE
-        A = np.array(est.jacobian)
-        if t >= WARMUP:
-            errors.append(relative_error(A, A_true))
-            jumps.append(np.linalg.norm(A - A_prev) / np.linalg.norm(A_true))
-        A_prev = A
-    return {
-        "variant": variant,
-        "sigma": sigma,
-        "seed": seed,
-        "gain": gain,
-        "error": float(np.mean(errors)),
-        "jitter": float(np.sqrt(np.mean(np.square(jumps)))),
-        "trace": errors[:300],
-    }
+        for r in runs:
+            A = np.array(r["est"].jacobian)
+            if t >= WARMUP:
+                r["errors"].append(relative_error(A, A_true))
+                r["jumps"].append(np.linalg.norm(A - r["A_prev"]) / np.linalg.norm(A_true))
+            r["A_prev"] = A
+    return [
+        {
+            "variant": variant,
+            "sigma": sigma,
+            "seed": seed,
+            "gain": gain,
+            "error": float(np.mean(r["errors"])),
+            "jitter": float(np.sqrt(np.mean(np.square(r["jumps"])))),
+            "trace": r["errors"][:300],
+        }
+        for (variant, sigma, gain), r in zip(specs, runs, strict=True)
+    ]
 
 
 def run(ctx: Context) -> Result:
     steps = ctx.pick(STEPS, QUICK_STEPS)
+    tuning = [("broyden", sigma, g) for sigma in SIGMAS for g in GAINS]
+    tuned = [*chain(*ctx.map(walk, [(tuning, s, steps) for s in ctx.tune_seeds], "tuning"))]
     gains = {}
     for sigma in SIGMAS:
-        jobs = [("broyden", sigma, s, g, steps) for g in GAINS for s in ctx.tune_seeds]
-        runs = ctx.map(one, jobs, f"tuning Broyden at σ = {sigma:g}")
+        runs = [r for r in tuned if r["sigma"] == sigma]
         score = {g: np.mean([r["error"] for r in runs if r["gain"] == g]) for g in GAINS}
         gains[sigma] = min(score, key=score.get)
-    jobs = [
-        (v, sg, s, gains[sg], steps) for v in VARIANTS for sg in SIGMAS for s in ctx.report_seeds
-    ]
-    runs = ctx.map(one, jobs, "runs")
+    specs = [(v, sg, gains[sg]) for v in VARIANTS for sg in SIGMAS]
+    runs = [*chain(*ctx.map(walk, [(specs, s, steps) for s in ctx.report_seeds], "runs"))]
 
     def stat(v, sg, key):
         return spread([r[key] for r in runs if r["variant"] == v and r["sigma"] == sg])
