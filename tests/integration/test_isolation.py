@@ -215,7 +215,14 @@ def test_bridged_stacks_each_follow_their_own_sim(capsys):
                 assert time.monotonic() < deadline, f"stack {name} did not converge"
                 time.sleep(0.5)
         sa, sb = (_of(both, "sim/control?format=json", n, b'{"op": "status"}') for n in "ab")
+        # Each estimator following a sim (twice in the loaded parallel suite, stack b's
+        # had taken no robot state at all, its own sim's or the other's, while its
+        # controller had converged on its A0: given 30 s, and its counters if never)
         est = [_of(both, "estimator/state?format=json", n) for n in "ab"]
+        deadline = time.monotonic() + 30
+        while any(e["sim"]["boot"] is None for e in est) and time.monotonic() < deadline:
+            time.sleep(0.5)
+            est = [_of(both, "estimator/state?format=json", n) for n in "ab"]
         ctl = [_of(both, "controller/state?format=json", n) for n in "ab"]
         with capsys.disabled():
             for name, c, e in zip("ab", ctl, est, strict=True):
@@ -228,10 +235,16 @@ def test_bridged_stacks_each_follow_their_own_sim(capsys):
                 f"[bridged] sims refused {sa['foreign_commands']} and "
                 f"{sb['foreign_commands']} commands of the other's controller"
             )
-        # (what each followed, whole, for a failure: once, under the loaded parallel
-        # suite, one of stack b's was None)
+        # (what each followed, and its estimator's counters, for a failure)
         sims = (sa, sb)
-        followed = [(c["sim"], e["sim"], s["boot"]) for c, e, s in zip(ctl, est, sims, strict=True)]
+        counters = ("updates", "sensors", "overruns", "rejected", "errors", "t", "events")
+        followed = json.dumps(
+            [
+                (c["sim"], e["sim"], s["boot"], {k: e.get(k) for k in counters})
+                for c, e, s in zip(ctl, est, sims, strict=True)
+            ],
+            default=str,
+        )
         assert ctl[0]["sim"]["boot"] == est[0]["sim"]["boot"] == sa["boot"], followed
         assert ctl[1]["sim"]["boot"] == est[1]["sim"]["boot"] == sb["boot"], followed
         assert sa["boot"] != sb["boot"]
