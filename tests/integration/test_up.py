@@ -49,8 +49,9 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-def _up_beam(port: int, robot: str):
-    """``sensorimotor up`` of the beam's stack: its endpoint, services and process."""
+def _up_beam(port: int, robot: str, env=None):
+    """``sensorimotor up`` of the beam's stack (``env``: settings added to the
+    environment): its endpoint, services and process."""
     endpoint = f"tcp/127.0.0.1:{port}"
     expected = {"router"} | {s for s in scene_services("beam") if s in available_services()}
     proc = subprocess.Popen(
@@ -58,6 +59,7 @@ def _up_beam(port: int, robot: str):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env=None if env is None else {**os.environ, **env},
     )
     return endpoint, expected, proc
 
@@ -392,11 +394,12 @@ def test_up_keeps_what_was_learnt_across_a_sigkill(port, capsys):
     back from A0: its Jacobian 52% away, its updates from 209 to 74)."""
     import numpy as np
 
-    endpoint, expected, proc = _up_beam(port, "keeps")
+    # (a snapshot a second, not the default 5 s: the test waits for two of them)
+    endpoint, expected, proc = _up_beam(port, "keeps", {"SENSORIMOTOR_SNAPSHOT_EVERY": "1"})
     try:
         assert alive(endpoint, "keeps", expected) == expected
         deadline = time.monotonic() + 60
-        while True:  # learnt something, and saved it (every 5 s)
+        while True:  # learnt something, and saved it
             before = _estimator(endpoint, "keeps")
             if before and before["updates"] >= 40 and before["snapshots"]["saved"] >= 1:
                 break

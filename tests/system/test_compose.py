@@ -313,6 +313,7 @@ def test_a_crashed_estimator_restarts_and_reloads_its_snapshot(stack):
     e = wait_for(lambda: answered(stack, "estimator/state"), 60, "the estimator back")
     assert e["snapshots"]["loaded"] == 1 and e["updates"] >= before
     converged(stack)
+    stack.wait_healthy("estimator")  # (by now its first health check has run)
 
 
 def test_docker_kill_then_start_reloads_the_snapshot(stack):
@@ -332,6 +333,7 @@ def test_docker_kill_then_start_reloads_the_snapshot(stack):
     assert e["snapshots"]["loaded"] == 1 and e["updates"] >= before
     stack.bus.client.put(stack.bus.key("controller/target"), json.dumps({"target": [-5.0, -0.2]}))
     converged(stack)
+    stack.wait_healthy("estimator")
 
 
 def test_a_network_cut_of_the_controller_holds_the_robot_and_reconnecting_resumes(stack):
