@@ -48,17 +48,13 @@ QUICK_CHANGE, QUICK_AFTER = 450, 250
 ROLL = np.radians(30.0)
 
 
-def one(gain: float, sigma: float, seed: int, change: int = CHANGE, after: int = AFTER) -> dict:
-    """A walk of ``change + after`` steps (the camera rolled at ``change``) with
-    Broyden's rule at ``gain`` learning from features with noise ``sigma``."""
-    return walk([(gain, sigma)], seed, change, after)[0]
-
-
 def walk(specs, seed: int, change: int = CHANGE, after: int = AFTER) -> list[dict]:
-    """:func:`one` of each (gain, sigma) of ``specs``, all on one walk: the walk and the
-    noise's draws come from the seed's generator alone (σ scales the same draws), so
-    each sees exactly what a walk of its own would have shown it, and the map and its
-    truth are evaluated once a step, not once each."""
+    """A walk of ``change + after`` steps (the camera rolled at ``change``), Broyden's
+    rule at each (gain, sigma) of ``specs`` learning from features with noise sigma.
+
+    One walk for all: the walk and the noise's draws come from the seed's generator
+    alone (σ scales the same draws), so each sees exactly what a walk of its own would
+    have shown it, and the map and its truth are evaluated once a step, not once each."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()

@@ -79,18 +79,15 @@ def held_error(est, pm: PlanarMap, tests) -> float:
     return float(np.mean(errs))
 
 
-def tour(method: str, param, seed: int, schedule=("A", "B", "A"), roll_at=None) -> dict:
-    """Walk the regions of ``schedule``, :data:`PHASE` steps each; ``roll_at`` (a step)
-    rolls the camera 20° there.  Returns the error at the current pose per step, and
-    what is held for A at the start of each phase."""
-    return tours([(method, param)], seed, schedule, roll_at)[0]
-
-
 def tours(specs, seed: int, schedule=("A", "B", "A"), roll_at=None) -> list[dict]:
-    """:func:`tour` of each (method, param) of ``specs``, all on one walk: the walk and
-    the noise draw from the seed's generator alone, never from an estimator, so each
-    sees exactly what a tour of its own would have shown it (and the map and its truth
-    are evaluated once a step, not once each)."""
+    """A tour of each (method, param) of ``specs``: walk the regions of ``schedule``,
+    :data:`PHASE` steps each; ``roll_at`` (a step) rolls the camera 20° there.  Each
+    run holds the error at the current pose per step, and what is held for A at the
+    start of each phase.
+
+    All on one walk: the walk and the noise draw from the seed's generator alone, never
+    from an estimator, so each sees exactly what a tour of its own would have shown it
+    (and the map and its truth are evaluated once a step, not once each)."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     lo, hi = region(schedule[0])

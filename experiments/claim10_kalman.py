@@ -42,17 +42,13 @@ UNDER = 4.0  # under-declared: σ / 4
 VARIANTS = ("broyden", "kalman", "kalman, under-declared")
 
 
-def one(variant: str, sigma: float, seed: int, gain: float = 0.3, steps: int = STEPS) -> dict:
-    """A walk of ``steps`` steps, two sensors (b: every third step, twice the noise)
-    measuring with noise ``sigma`` and ``variant`` fusing them."""
-    return walk([(variant, sigma, gain)], seed, steps)[0]
-
-
 def walk(specs, seed: int, steps: int = STEPS) -> list[dict]:
-    """:func:`one` of each (variant, sigma, gain) of ``specs``, all on one walk: the walk
-    and the noise's draws come from the seed's generator alone (σ scales the same
-    draws), so each sees exactly what a walk of its own would have shown it, and the
-    map and its truth are evaluated once a step, not once each."""
+    """A walk of ``steps`` steps, two sensors (b: every third step, twice the noise)
+    measuring with noise sigma and each (variant, sigma, gain) of ``specs`` fusing them.
+
+    One walk for all: the walk and the noise's draws come from the seed's generator
+    alone (σ scales the same draws), so each sees exactly what a walk of its own would
+    have shown it, and the map and its truth are evaluated once a step, not once each."""
     pm = PlanarMap(1)
     rng = np.random.default_rng(seed)
     x0 = pm.home.copy()
@@ -71,8 +67,16 @@ def walk(specs, seed: int, steps: int = STEPS) -> list[dict]:
             )
         else:
             est = estimation.build("kalman", A0.copy(), priors=PlanarScene.priors, noise=declared)
-        runs.append({"est": est, "sig": sig, "declared": declared, "errors": [], "jumps": []})
-        runs[-1]["A_prev"] = np.array(est.jacobian)
+        runs.append(
+            {
+                "est": est,
+                "sig": sig,
+                "declared": declared,
+                "errors": [],
+                "jumps": [],
+                "A_prev": np.array(est.jacobian),
+            }
+        )
     last = [x0.copy(), x0.copy()]  # each sensor's pose at its last measurement
     for t, (_, x) in enumerate(random_walk(rng, x0, pm.lower, pm.upper, STEP, steps)):
         y = pm.features(x) / SCALE
