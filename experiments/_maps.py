@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sensorimotor.scenes import make_scene
-from sensorimotor.scenes.planar import project, project_jacobian
+from sensorimotor.scenes.planar import IMAGE, project, project_jacobian
 
 
 class PlanarMap:
@@ -51,17 +51,30 @@ class PlanarMap:
         self.rotate = 0.0
         self._jacp = np.zeros((3, self.model.nv))
 
-    def features(self, q) -> np.ndarray:
+    def _points(self, q, com: bool = False) -> np.ndarray:
+        """The tracked points in the world at ``q``, a row each (``com``: and the
+        centres of mass ``mj_jac`` needs)."""
         d = self.data
         d.qpos[:2] = q
         mujoco.mj_kinematics(self.model, d)
+        if com:
+            mujoco.mj_comPos(self.model, d)
         # xmat rows are row-major 3×3: entries 0, 3, 6 are the first column
-        P = d.xpos[self._body] + d.xmat[self._body][:, 0::3] * self._offset
-        uv = project(P, self._R, self._t, self.fovy)
-        if self.rotate:
-            c, s = np.cos(self.rotate), np.sin(self.rotate)
-            xy = uv.reshape(-1, 2) - (320.0, 240.0)
-            uv = (xy @ np.array([[c, s], [-s, c]]) + (320.0, 240.0)).ravel()
+        return d.xpos[self._body] + d.xmat[self._body][:, 0::3] * self._offset
+
+    def _roll(self) -> np.ndarray | None:
+        """M of the image rolled about its centre c (uv' = (uv − c)·M + c), or None."""
+        if not self.rotate:
+            return None
+        c, s = np.cos(self.rotate), np.sin(self.rotate)
+        return np.array([[c, s], [-s, c]])
+
+    def features(self, q) -> np.ndarray:
+        uv = project(self._points(q), self._R, self._t, self.fovy)
+        M = self._roll()
+        if M is not None:
+            centre = (0.5 * IMAGE[0], 0.5 * IMAGE[1])
+            uv = ((uv.reshape(-1, 2) - centre) @ M + centre).ravel()
         return uv
 
     def jacobian(self, q) -> np.ndarray:
@@ -70,18 +83,14 @@ class PlanarMap:
         ``mj_jac`` at p), turned with the image when it is rolled.  (Central differences
         of :meth:`features` agree to ~1e-8 and cost 2n evaluations of the map.)"""
         m, d = self.model, self.data
-        d.qpos[:2] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        P = d.xpos[self._body] + d.xmat[self._body][:, 0::3] * self._offset
+        P = self._points(q, com=True)
         D = project_jacobian(P, self._R, self._t, self.fovy)
         A = np.empty((self.m, self.n))
         for i, b in enumerate(self._body):
             mujoco.mj_jac(m, d, self._jacp, None, P[i], b)
             A[2 * i : 2 * i + 2] = D[i] @ self._jacp[:, : self.n]
-        if self.rotate:  # uv' = xy·M + c, so ∂uv'/∂q = Mᵀ ∂uv/∂q, a point at a time
-            c, s = np.cos(self.rotate), np.sin(self.rotate)
-            M = np.array([[c, s], [-s, c]])
+        M = self._roll()
+        if M is not None:  # ∂uv'/∂q = Mᵀ ∂uv/∂q, a point at a time
             A = (M.T @ A.reshape(-1, 2, self.n)).reshape(self.m, self.n)
         return A
 

@@ -104,7 +104,7 @@ CONTRACT: tuple[KeySpec, ...] = (
         "estimator/control",
         "queryable",
         "estimator",
-        "reset, switch, save, load, explore, adopt",
+        "its model at run time",
         access="control",
         ops={
             "reset": ("A0",),
@@ -129,7 +129,7 @@ CONTRACT: tuple[KeySpec, ...] = (
         "controller/control",
         "queryable",
         "controller",
-        "gains (gain, limit, damping), explore, adopt",
+        "its gains, tours and sensors at run time",
         access="control",
         ops={
             "gains": ("gain", "limit", "damping"),
@@ -145,7 +145,7 @@ CONTRACT: tuple[KeySpec, ...] = (
         "sim/control",
         "queryable",
         "sim",
-        "reset, set parameters, perturb, status",
+        "the scenario at run time",
         access="control",
         ops={
             "reset": (),
@@ -165,7 +165,7 @@ CONTRACT: tuple[KeySpec, ...] = (
         "recorder/control",
         "queryable",
         "recorder",
-        "start, stop, status, split a recording",
+        "its recording",
         access="control",
         ops={"start": ("name",), "stop": (), "status": (), "split": ()},
     ),

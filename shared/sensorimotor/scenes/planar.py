@@ -56,13 +56,19 @@ PRIORS = EstimatorPriors(
 )
 
 
+def _in_camera(points, R, t, fovy: float) -> tuple[np.ndarray, float]:
+    """The points in the camera's frame, a row each (p_c = Rᵀ (p − t)), and the focal
+    length f in pixels of a vertical field of view ``fovy`` (degrees) over the image."""
+    f = 0.5 * IMAGE[1] / np.tan(0.5 * np.radians(fovy))
+    return (np.atleast_2d(points) - t) @ R, f
+
+
 def project(points: np.ndarray, R: np.ndarray, t: np.ndarray, fovy: float) -> np.ndarray:
     """Pixel coordinates (u1, v1, u2, v2, ...) of world ``points`` (k, 3) seen by a
     pinhole camera at (R, t) (columns of R: its axes in the world) with vertical field of
     view ``fovy`` (degrees), in an image of :data:`IMAGE` pixels."""
     w, h = IMAGE
-    f = 0.5 * h / np.tan(0.5 * np.radians(fovy))
-    P = (np.atleast_2d(points) - t) @ R  # p_c = Rᵀ (p − t), one row per point
+    P, f = _in_camera(points, R, t, fovy)
     s = f / -P[:, 2]  # f / depth
     uv = np.empty((P.shape[0], 2))
     uv[:, 0] = 0.5 * w + s * P[:, 0]
@@ -76,8 +82,7 @@ def project_jacobian(points: np.ndarray, R: np.ndarray, t: np.ndarray, fovy: flo
     With p_c = Rᵀ(p − t), depth d = −z_c and s = f/d:  u = w/2 + s·x_c, v = h/2 − s·y_c,
     so ∂u/∂p_c = s·(1, 0, x_c/d) and ∂v/∂p_c = −s·(0, 1, y_c/d) (∂(1/d)/∂z_c = 1/d²),
     and ∂p_c/∂p = Rᵀ."""
-    f = 0.5 * IMAGE[1] / np.tan(0.5 * np.radians(fovy))
-    P = (np.atleast_2d(points) - t) @ R
+    P, f = _in_camera(points, R, t, fovy)
     d = -P[:, 2]
     s = f / d
     D = np.zeros((P.shape[0], 2, 3))
