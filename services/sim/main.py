@@ -344,16 +344,16 @@ class Sim:
                 item = None
             self.serve_queries()
             self._clip_log.flush()
-            if item is None:
-                if time.monotonic() - self._last_publish > self.settings.republish:
-                    self.publish(new=False)
-                continue
-            if self.apply(item):
+            if item is not None and self.apply(item):
                 self.step()
                 self.publish()
-            # A rejected command publishes nothing (a flood of them would otherwise be
-            # a flood of states); the heartbeat re-publishes the last state every
-            # ``republish`` s, and the status op counts the rejections.
+            elif time.monotonic() - self._last_publish > self.settings.republish:
+                # A rejected command publishes nothing (a flood of them would otherwise
+                # be a flood of states), and the status op counts it; the heartbeat
+                # re-publishes the last state every ``republish`` s whatever arrives (it
+                # waited for a quiet 10 ms once, and a bridged stack's controller at
+                # 250 Hz kept this sim silent, its own loop waiting for its first state).
+                self.publish(new=False)
 
     def _realtime(self, stop) -> None:
         period = self.scene.control_period / self.settings.speed if self.settings.speed else 0.0

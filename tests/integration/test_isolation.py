@@ -215,11 +215,11 @@ def test_bridged_stacks_each_follow_their_own_sim(capsys):
                 assert time.monotonic() < deadline, f"stack {name} did not converge"
                 time.sleep(0.5)
         sa, sb = (_of(both, "sim/control?format=json", n, b'{"op": "status"}') for n in "ab")
-        # Each estimator following a sim (twice in the loaded parallel suite, stack b's
-        # had taken no robot state at all, its own sim's or the other's, while its
-        # controller had converged on its A0: given 30 s, and its counters if never)
+        # Each estimator following its sim (it may have missed the sim's first state and
+        # wait for the heartbeat's; stack b's once took none at all, while a's controller
+        # at 250 Hz kept b's sim from ever re-publishing: test_sim's heartbeat test)
         est = [_of(both, "estimator/state?format=json", n) for n in "ab"]
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 10
         while any(e["sim"]["boot"] is None for e in est) and time.monotonic() < deadline:
             time.sleep(0.5)
             est = [_of(both, "estimator/state?format=json", n) for n in "ab"]

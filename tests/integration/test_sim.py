@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import msgpack
 import numpy as np
@@ -124,6 +125,25 @@ def test_bad_commands_are_rejected_counted_and_the_robot_holds(beam, payload):
     s1 = log.next_after(s0.seq)
     assert s1["rejected"] == 1 and s1.t == pytest.approx(s0.t + 0.05)
     assert s1["commands"] == s0["commands"] + 1
+
+
+def test_refused_commands_never_silence_the_lockstep_heartbeat(beam):
+    """An idle lockstep sim re-publishes its last state every ``republish`` s (0.5), even
+    while commands it refuses keep coming: the heartbeat waited for a quiet 10 ms, and
+    another stack's controller at 250 Hz (two bridged stacks of one robot id) kept one
+    sim silent for 20 s, its own controller and estimator, which had missed its first
+    state, holding for want of one."""
+    procs, log = beam
+    s0 = log.last
+    n0 = len(log.states)
+    end = time.monotonic() + 1.6
+    while time.monotonic() < end:
+        procs.client.put(procs.key("robot/command"), b"garbage")
+        time.sleep(0.004)
+    copies = [s for s in log.states[n0:] if s.seq == s0.seq]
+    assert all(s.seq == s0.seq for s in log.states[n0:])  # (the refused moved nothing)
+    assert len(copies) >= 2, f"{len(copies)} re-publications in 1.6 s of refused commands"
+    assert sim_status(procs)["rejected"] > 100
 
 
 def test_world_state_carries_what_sensors_need(beam):
