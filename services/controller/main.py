@@ -50,7 +50,7 @@ from sensorimotor.messages import (
 from sensorimotor.probation import Probation
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
-from sensorimotor.transport.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.service import Endpoints, name_of, request_of, serve
 
 log = logging.getLogger("controller")
 _D = defaults.CONTROLLER
@@ -184,7 +184,7 @@ class ControllerService:
         self.settings = settings
         self.keys = Keys(settings.bus.robot)
         self.servo = make_servo(settings)
-        self.ep = Endpoints(session)
+        self.ep = Endpoints(session, logger=log)
         self.seq = 0
         self.rejected = {"features": 0, "jacobian": 0, "state": 0, "target": 0, "foreign": 0}
         # the one sim followed (of this stack): its states, and what measured it
@@ -202,14 +202,14 @@ class ControllerService:
 
     def declare(self) -> None:
         k, ep = self.keys, self.ep
-        ep.subscribe(k.all_features, "features")
-        ep.subscribe(k.estimator_jacobian, "jacobian")
-        ep.subscribe(k.robot_state, "state")
-        ep.subscribe(k.controller_target, "target")
-        ep.liveliness(k.all_alive, "alive", history=True)  # (the sensors alive now first)
-        ep.queryable(k.controller_target, "target?")
-        ep.queryable(k.controller_state, "state?")
-        ep.queryable(k.controller_control, "control?")
+        ep.subscribe(k.all_features, self.on_features)
+        ep.subscribe(k.estimator_jacobian, self.on_jacobian)
+        ep.subscribe(k.robot_state, self.on_state)
+        ep.subscribe(k.controller_target, self.on_target_put)
+        ep.liveliness(k.all_alive, self.on_alive, history=True)  # (the sensors alive now first)
+        ep.queryable(k.controller_target, self.target_query)
+        ep.queryable(k.controller_state, lambda _query: self.report())
+        ep.queryable(k.controller_control, lambda q: self.control(request_of(q)))
         self._pub = ep.publisher(k.robot_command)
         ep.token(k.alive("controller"))
 
@@ -419,34 +419,14 @@ class ControllerService:
             log.info("status %s%s", status, f": {self.servo.reason}" if self.servo.reason else "")
             self._last_status = status
 
-    def handle(self, tag: str, item) -> None:
-        """One queued input."""
-        k = self.keys
-        if tag == "features":
-            self.on_features(item)
-        elif tag == "jacobian":
-            self.on_jacobian(item)
-        elif tag == "state":
-            self.on_state(item)
-        elif tag == "target":
-            self.on_target_put(item)
-        elif tag == "alive":
-            self.on_alive(item)
-        elif tag == "target?":
-            answer(item, k.controller_target, lambda q=item: self.target_query(q), log)
-        elif tag == "state?":
-            answer(item, k.controller_state, self.report, log)
-        elif tag == "control?":
-            answer(item, k.controller_control, lambda q=item: self.control(request_of(q)), log)
-
     def run(self, stop) -> None:
         while not stop.is_set():
-            for tag, item in self.ep.drain(timeout=0.01):
+            for handler, item in self.ep.drain(timeout=0.01):
                 try:
-                    self.handle(tag, item)
+                    handler(item)
                 except Exception as exc:  # every input inside the error boundary
                     self.servo.counts["errors"] += 1
-                    self._bad.warning("%s: %s: %.200s", tag, type(exc).__name__, exc)
+                    self._bad.warning("%s: %s: %.200s", name_of(handler), type(exc).__name__, exc)
                 self.maybe_act()
             self.maybe_act()
             self._save_targets()

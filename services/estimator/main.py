@@ -48,7 +48,7 @@ from sensorimotor.messages import (
 from sensorimotor.probation import Probation
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, run_and_exit
-from sensorimotor.transport.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.service import Endpoints, name_of, request_of, serve
 
 log = logging.getLogger("estimator")
 #: A snapshot's name in the snapshot folder: no separator, no leading dot (so no "..").
@@ -166,7 +166,7 @@ class EstimatorService:
             sensors=stack_sensors(settings.scene, settings.sensors),
         )
         self._tokens: set[str] = set()  # sensors' tokens alive now, members or not
-        self.ep = Endpoints(session)
+        self.ep = Endpoints(session, logger=log)
         self.seq = 0
         self.rejected = {"features": 0, "state": 0, "foreign": 0}
         self._bad = RateLimitedLog(log)
@@ -209,11 +209,13 @@ class EstimatorService:
 
     def declare(self) -> None:
         k, ep = self.keys, self.ep
-        ep.subscribe(k.robot_state, "state")
-        ep.subscribe(k.all_features, "features")
-        ep.liveliness(k.all_alive, "alive")
-        ep.queryable(k.estimator_state, "query")
-        ep.queryable(k.estimator_control, "control")
+        ep.subscribe(k.robot_state, self.on_state)
+        ep.subscribe(k.all_features, self.on_features)
+        ep.liveliness(k.all_alive, self.on_alive)
+        ep.queryable(
+            k.estimator_state, lambda q: self.report(at=query_parameter(q.parameters, "x"))
+        )
+        ep.queryable(k.estimator_control, lambda q: self.control(request_of(q)))
         self._pub = ep.publisher(k.estimator_jacobian)
         ep.token(k.alive("estimator"))
 
@@ -262,7 +264,7 @@ class EstimatorService:
         now = time.monotonic()
         if now - self._asked.get(sensor, float("-inf")) > 2.0:
             self._asked[sensor] = now
-            self.ep.get(self.keys.sensor_info(sensor), "info", context=sensor)
+            self.ep.get(self.keys.sensor_info(sensor), self.on_info, context=sensor)
 
     def on_alive(self, sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -435,41 +437,16 @@ class EstimatorService:
         self._last_snap = time.monotonic()
 
     # ------------------------------------------------------------------ loop
-    def handle(self, tag: str, item) -> bool:
-        """One queued input; whether it updated the estimate."""
-        if tag == "features":
-            return self.on_features(item)
-        if tag == "state":
-            return self.on_state(item)
-        if tag == "alive":
-            self.on_alive(item)
-        elif tag == "info":
-            self.on_info(item)
-        elif tag == "query":
-            answer(
-                item,
-                self.keys.estimator_state,
-                lambda q=item: self.report(at=query_parameter(q.parameters, "x")),
-                log,
-            )
-        elif tag == "control":
-            answer(
-                item,
-                self.keys.estimator_control,
-                lambda q=item: self.control(request_of(q)),
-                log,
-            )
-        return False
-
     def run(self, stop) -> None:
         s = self.settings
         while not stop.is_set():
             updated = False
-            for tag, item in self.ep.drain(timeout=0.05):
+            for handler, item in self.ep.drain(timeout=0.05):
                 try:
-                    updated |= self.handle(tag, item)
+                    # (on_state and on_features say whether the estimate moved)
+                    updated |= handler(item) is True
                 except Exception as exc:  # every input inside the error boundary
-                    self._fault(tag, exc)
+                    self._fault(name_of(handler), exc)
             now = time.monotonic()
             try:
                 if updated or self._new_state or now - self._last_pub > s.heartbeat:

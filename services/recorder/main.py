@@ -34,7 +34,7 @@ from sensorimotor.recording import mcapfile
 from sensorimotor.recording.recorder import Recording, Sampler, open_recording, sampled_every
 from sensorimotor.scenes import SCENES
 from sensorimotor.transport.bus import run_and_exit
-from sensorimotor.transport.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.service import Endpoints, request_of, serve
 from sensorimotor.transport.tap import Tap
 
 log = logging.getLogger("recorder")
@@ -103,7 +103,7 @@ class RecorderService(Tap):
         self.settings = settings
         super().__init__(
             Keys(settings.bus.robot),
-            Endpoints(session, maxsize=20000),
+            Endpoints(session, maxsize=20000, logger=log),
             Sampler(sampled_every(settings)),
         )
         self.recording: Recording | None = None
@@ -114,7 +114,7 @@ class RecorderService(Tap):
         k = self.keys
         self.declare_tap()
         if self.settings.control:
-            self.ep.queryable(k.recorder_control, "control")
+            self.ep.queryable(k.recorder_control, lambda q: self.control(request_of(q)))
             self.ep.token(k.alive("recorder"))
         if self.settings.autostart:
             self.start(None, path=self.settings.path or None)
@@ -160,7 +160,7 @@ class RecorderService(Tap):
         self.sampler.restart()  # sample each at once
         # every sensor's announcement, now (the liveliness history re-arrives only at
         # declaration; ask again on each start)
-        self.ep.get(self.keys.all_info, "reply", context="info")
+        self.ep.get(self.keys.all_info, self._reply, context="info")
         log.info("recording to %s", target)
         return {"ok": True, "op": "start", "path": str(target)}
 
@@ -216,15 +216,6 @@ class RecorderService(Tap):
     def on_reply(self, topic: str, payload: bytes, log_ns: int) -> None:
         if self.recording is not None:
             self.recording.reply(topic, payload, log_ns)
-
-    def on_other(self, tag: str, item) -> None:
-        if tag == "control":
-            answer(
-                item,
-                self.keys.recorder_control,
-                lambda q=item: self.control(request_of(q)),
-                log,
-            )
 
     def tick(self) -> None:
         if self.recording is None:

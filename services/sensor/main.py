@@ -32,7 +32,7 @@ from sensorimotor.messages import INPUT_ERRORS, decode, encode
 from sensorimotor.scenes import SCENES, scene_class
 from sensorimotor.sensors import SensorSpec, make_sensor
 from sensorimotor.transport.bus import RateLimitedLog
-from sensorimotor.transport.service import Endpoints, answer, request_of, serve
+from sensorimotor.transport.service import Endpoints, name_of, request_of, serve
 
 
 @dataclasses.dataclass
@@ -63,18 +63,19 @@ class SensorService:
         self.sensor = make_sensor(kind, settings.scene, settings.sensor, **settings.options)
         self.id = self.sensor.id
         self.keys = Keys(settings.bus.robot)
-        self.ep = Endpoints(session)
+        self.ep = Endpoints(session, logger=log)
         self.seq = 0
         self.rejected = 0
         self.superseded = 0  # world states not measured: a newer one came in the same turn
         self._reject_log = RateLimitedLog(log)
         self._pending: list[tuple[float, int, bytes]] = []  # (due, seq, payload)
+        self._newest: dict[str, Any] | None = None  # this turn's newest world state
 
     def declare(self) -> None:
         k, ep = self.keys, self.ep
-        ep.subscribe(k.world_state, "world")
-        ep.queryable(k.sensor_info(self.id), "info")
-        ep.queryable(k.sensor_control(self.id), "control")
+        ep.subscribe(k.world_state, self.on_world)
+        ep.queryable(k.sensor_info(self.id), lambda _query: self.info())
+        ep.queryable(k.sensor_control(self.id), self._control)
         self._pub = ep.publisher(k.features(self.id))
         ep.token(k.alive(self.id))
 
@@ -138,17 +139,12 @@ class SensorService:
             self._pub.put(payload)
         return max(0.0, self._pending[0][0] - now) if self._pending else 0.05
 
-    def handle(self, tag: str, item) -> None:
-        """One queued query (world states are measured by :meth:`run`, the newest a turn)."""
-        if tag == "info":
-            answer(item, self.keys.sensor_info(self.id), self.info, self.log)
-        elif tag == "control":
-            answer(
-                item,
-                self.keys.sensor_control(self.id),
-                lambda q=item: self._control(q),
-                self.log,
-            )
+    def on_world(self, sample) -> None:
+        """A world state: kept if of this stack, until the turn's end (:meth:`run`)."""
+        world = self.world_of(sample)
+        if world is not None:
+            self.superseded += self._newest is not None
+            self._newest = world
 
     def run(self, stop) -> None:
         """Each turn: the queries and the world states that arrived; of the world states,
@@ -158,23 +154,19 @@ class SensorService:
         every 30 s (its token came and went four times in one failed run)."""
         wait = 0.05
         while not stop.is_set():
-            newest = None
-            for tag, item in self.ep.drain(timeout=min(wait, 0.05)):
+            self._newest = None
+            for handler, item in self.ep.drain(timeout=min(wait, 0.05)):
                 try:
-                    if tag == "world":
-                        world = self.world_of(item)
-                        if world is not None:
-                            self.superseded += newest is not None
-                            newest = world
-                    else:
-                        self.handle(tag, item)
+                    handler(item)
                 except Exception as exc:  # every input inside the error boundary
                     self.rejected += 1
-                    self._reject_log.warning("%s: %s: %.200s", tag, type(exc).__name__, exc)
+                    self._reject_log.warning(
+                        "%s: %s: %.200s", name_of(handler), type(exc).__name__, exc
+                    )
                 wait = self.flush()
-            if newest is not None:
+            if self._newest is not None:
                 try:
-                    self.measure(newest)
+                    self.measure(self._newest)
                 except Exception as exc:
                     self.rejected += 1
                     self._reject_log.warning("world: %s: %.200s", type(exc).__name__, exc)

@@ -39,7 +39,7 @@ from sensorimotor.messages import (
 )
 from sensorimotor.scenes import SCENES, make_scene, scene_class
 from sensorimotor.transport.bus import RateLimitedLog, SummaryLog, run_and_exit
-from sensorimotor.transport.service import Endpoints, answer, serve
+from sensorimotor.transport.service import Endpoints, serve
 
 log = logging.getLogger("sim")
 _D = defaults.SIM
@@ -80,6 +80,12 @@ class SimSettings:
 Settings = SimSettings
 
 
+def call(entry) -> bool:
+    """A queued (handler, item): the handler it was declared with, on its item."""
+    handler, item = entry
+    return handler(item)
+
+
 class Sim:
     """The service: a scene, the session's endpoints, and the loop that drives them."""
 
@@ -87,7 +93,7 @@ class Sim:
         self.settings = settings
         self.scene = make_scene(settings.scene, settings.params, settings.control_period)
         self.keys = Keys(settings.bus.robot)
-        self.ep = Endpoints(session)
+        self.ep = Endpoints(session, logger=log)
         self.source = "sim"
         #: this run's identity: consumers follow one sim (sensorimotor.logic.simlock)
         self.boot = secrets.token_hex(8)
@@ -143,9 +149,9 @@ class Sim:
         self._pub_state = ep.publisher(k.robot_state)
         self._pub_world = ep.publisher(k.world_state)
         # Callbacks only queue (onto the sim's own two queues): the loop does the work.
-        ep.subscribe(k.robot_command, "command", into=self._commands)
-        ep.queryable(k.sim_jacobian, "jacobian", into=self._queries)
-        ep.queryable(k.sim_control, "control", into=self._queries)
+        ep.subscribe(k.robot_command, self.apply, into=self._commands)
+        ep.queryable(k.sim_jacobian, self._jacobian_reply, into=self._queries)
+        ep.queryable(k.sim_control, self._control, into=self._queries)
         ep.token(k.alive("sim"))
 
     def undeclare(self):
@@ -193,11 +199,10 @@ class Sim:
         self._last_publish = time.monotonic()
 
     # ---------------------------------------------------------- commands
-    def apply(self, item) -> bool:
-        """Validate and apply one queued command; False (counted, logged) if rejected:
+    def apply(self, sample) -> bool:
+        """Validate and apply one command; False (counted, logged) if rejected:
         malformed, not finite, or absurd (larger than the workspace box), and the robot
         holds.  Whatever is wrong with it, the loop goes on."""
-        _, sample = item
         try:
             msg = decode("command", sample.payload.to_bytes())
             u = msg["u"]
@@ -241,32 +246,25 @@ class Sim:
     def serve_queries(self) -> None:
         for _ in range(self.QUERIES_PER_TURN):
             try:
-                what, query = self._queries.get_nowait()
+                respond, query = self._queries.get_nowait()
             except queue.Empty:
                 return
-            if what == "jacobian":
-                now = time.monotonic()
-                # a token bucket: JACOBIANS_PER_S a second, bursts of as many
-                self._budget = min(
-                    self.JACOBIANS_PER_S,
-                    self._budget + (now - self._budget_at) * self.JACOBIANS_PER_S,
-                )
-                self._budget_at = now
-                if self._budget < 1.0 and self.settings.mode == "realtime":
-                    answer(query, self.keys.sim_jacobian, self._busy, log)
-                    continue
-                self._budget = max(0.0, self._budget - 1.0)
-                answer(query, self.keys.sim_jacobian, self._jacobian_reply, log)
-            else:
-                answer(query, self.keys.sim_control, lambda q=query: self._control(q), log)
+            respond(query)  # (answers it, errors included: Endpoints.queryable)
 
-    def _busy(self) -> dict:
-        self.busy += 1
-        raise ValueError(
-            f"sim/jacobian: busy (at most {self.JACOBIANS_PER_S:g} a second); ask again later"
+    def _jacobian_reply(self, _query) -> dict:
+        now = time.monotonic()
+        # a token bucket: JACOBIANS_PER_S a second, bursts of as many
+        self._budget = min(
+            self.JACOBIANS_PER_S,
+            self._budget + (now - self._budget_at) * self.JACOBIANS_PER_S,
         )
-
-    def _jacobian_reply(self) -> dict:
+        self._budget_at = now
+        if self._budget < 1.0 and self.settings.mode == "realtime":
+            self.busy += 1
+            raise ValueError(
+                f"sim/jacobian: busy (at most {self.JACOBIANS_PER_S:g} a second); ask again later"
+            )
+        self._budget = max(0.0, self._budget - 1.0)
         sc = self.scene
         return {
             "jacobian": sc.ground_truth_jacobian().tolist(),
@@ -344,7 +342,7 @@ class Sim:
                 item = None
             self.serve_queries()
             self._clip_log.flush()
-            if item is not None and self.apply(item):
+            if item is not None and call(item):
                 self.step()
                 self.publish()
             elif time.monotonic() - self._last_publish > self.settings.republish:
@@ -368,7 +366,7 @@ class Sim:
                     self.superseded += 1
                 latest = self._commands.get_nowait()
             if latest is not None:
-                self.apply(latest)
+                call(latest)
             self._clip_log.flush()
             if (
                 not self.holding

@@ -94,7 +94,7 @@ class VizService(Tap):
         self.settings = settings
         super().__init__(
             Keys(settings.bus.robot),
-            Endpoints(session, maxsize=5000),
+            Endpoints(session, maxsize=5000, logger=log),
             Sampler(sampled_every(settings)),
         )
         self.views = views.Views()

@@ -222,6 +222,36 @@ def test_the_import_graph_has_no_cycle_and_no_new_upward_import():
     ]
 
 
+def test_every_endpoint_names_its_handler_where_it_is_declared():
+    """One handler per declaration, bound where it is declared (zenoh-python's examples):
+    no declaration under a string tag, and no loop that dispatches on one (each endpoint
+    was named twice, once as a tag and once in an ``if tag == ...`` chain)."""
+    from sensorimotor.transport.service import Endpoints
+
+    declaring = {"subscribe", "queryable", "liveliness", "get"}
+    found = []
+    for path in _sources(SHARED / "transport", ROOT / "services"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            where = f"{path.relative_to(ROOT)}:{getattr(node, 'lineno', 0)}"
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "attr", "") in declaring
+                and "ep" in ast.unparse(node.func.value).split(".")
+                and len(node.args) > 1
+                and isinstance(node.args[1], ast.Constant)
+            ):
+                found.append(f"{where}: declared under the tag {node.args[1].value!r}")
+            elif isinstance(node, ast.FunctionDef | ast.Lambda) and "tag" in {
+                a.arg for a in node.args.args
+            }:
+                found.append(f"{where}: takes a tag to dispatch on")
+    assert found == []
+    ep = Endpoints(None)  # (refused before the session is touched)
+    for declare in (ep.subscribe, ep.queryable, ep.liveliness, ep.get):
+        with pytest.raises(TypeError, match="^handler: expected a function of the item"):
+            declare("sensorimotor/r/robot/state", "state")
+
+
 def test_one_launcher_starts_every_service_process(monkeypatch):
     """``python -m services.<name>.main`` is built in transport/launch.py alone (up, the
     test stacks and the benches each built their own, with three PYTHONPATHs); it puts

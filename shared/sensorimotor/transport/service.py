@@ -3,12 +3,17 @@ replies that turn errors into error replies.  (Services import this; algorithms 
 
     with open_session(settings.bus) as session, StopSignal() as stop:
         ep = Endpoints(session)
-        ep.subscribe(keys.world_state, "world")
-        ep.queryable(keys.sensor_info(id), "info")
+        ep.subscribe(keys.world_state, on_world)         # on_world(sample)
+        ep.queryable(keys.sensor_info(id), info)         # info(query) -> the reply's dict
         ep.token(keys.alive(id))
         while not stop.is_set():
-            for tag, item in ep.drain(timeout=0.05): ...
+            for handler, item in ep.drain(timeout=0.05):
+                handler(item)                            # in the loop, in order
         ep.undeclare()
+
+Each declaration names its handler, bound where it is declared (as zenoh-python's
+examples do): the queue carries the handler with the item, and the loop calls it, with
+no second dispatch by name.
 """
 
 from __future__ import annotations
@@ -38,12 +43,19 @@ from sensorimotor.transport.bus import RateLimitedLog, StopSignal, open_session
 log = logging.getLogger("sensorimotor.transport.service")
 
 
-class Endpoints:
-    """Zenoh declarations of one service; every callback puts (tag, item) on one queue,
-    so the service's own loop does all the work, in order (no blocking in callbacks)."""
+#: What a declaration's callback queues: the handler it was declared with, and the item
+#: (a sample, a query, or (context, reply) of a get); the loop calls ``handler(item)``.
+Handler = Callable[[Any], Any]
 
-    def __init__(self, session, maxsize: int = 1000):
+
+class Endpoints:
+    """Zenoh declarations of one service; every callback puts (handler, item) on one
+    queue, so the service's own loop does all the work, in order (no blocking in
+    callbacks).  ``logger``: where refused requests are logged (the service's own)."""
+
+    def __init__(self, session, maxsize: int = 1000, logger: logging.Logger = log):
         self.session = session
+        self.log = logger
         self.queue: queue.Queue = queue.Queue(maxsize=maxsize)
         self.overruns = 0
         self.oversized = 0  # requests over MAX_REQUEST, refused in the callback
@@ -65,17 +77,20 @@ class Endpoints:
                 except queue.Empty:
                     pass
 
-    def _sink(self, tag: str, into, stamped: bool = False) -> Callable[[Any], None]:
-        """The callback: (tag, item) onto the shared queue, or onto ``into``, a bounded
-        queue of the service's own (the sim waits on its commands alone); ``stamped``:
-        the item is (wall time of arrival in ns, item), for the recorder."""
+    def _sink(self, handler: Handler, into, stamped: bool = False) -> Callable[[Any], None]:
+        """The callback: (handler, item) onto the shared queue, or onto ``into``, a
+        bounded queue of the service's own (the sim waits on its commands alone);
+        ``stamped``: the item is (wall time of arrival in ns, item), for the recorder."""
+        _callable(handler)
         q = self.queue if into is None else into
         if stamped:
-            return lambda item: self._put(q, (tag, (time.time_ns(), item)))
-        return lambda item: self._put(q, (tag, item))
+            return lambda item: self._put(q, (handler, (time.time_ns(), item)))
+        return lambda item: self._put(q, (handler, item))
 
-    def subscribe(self, key: str, tag: str, into=None, stamped: bool = False) -> None:
-        self._declared.append(self.session.declare_subscriber(key, self._sink(tag, into, stamped)))
+    def subscribe(self, key: str, handler: Handler, into=None, stamped: bool = False) -> None:
+        """Samples put on ``key``, for ``handler(sample)``."""
+        sink = self._sink(handler, into, stamped)
+        self._declared.append(self.session.declare_subscriber(key, sink))
 
     #: The largest request a queryable takes: larger ones are refused in the callback (a
     #: length check and a constant short reply, no parsing), before they can queue (200
@@ -83,8 +98,18 @@ class Endpoints:
     #: loop to 2.6 steps/s).
     MAX_REQUEST = 64 << 10
 
-    def queryable(self, key: str, tag: str, into=None) -> None:
-        sink = self._sink(tag, into)
+    def queryable(self, key: str, reply: Callable[[Any], dict[str, Any]], into=None) -> None:
+        """Queries of ``key``, answered in the loop with ``reply(query)``, the reply's
+        body, in the format the query asked for (:func:`answer`: a ValueError is an
+        error reply that says what was wrong)."""
+
+        _callable(reply)
+
+        def respond(query) -> None:
+            answer(query, key, lambda: reply(query), self.log)
+
+        respond.__name__ = f"answer {key}"  # (what a fault in it is logged as)
+        sink = self._sink(respond, into)
 
         def bounded(query) -> None:
             payload = query.payload
@@ -108,21 +133,24 @@ class Endpoints:
 
         self._declared.append(self.session.declare_queryable(key, bounded))
 
-    def liveliness(self, key: str, tag: str, history: bool = True, stamped: bool = False) -> None:
-        """Liveliness changes under ``key`` (a wildcard): samples whose kind is PUT (alive)
-        or DELETE (gone); with ``history``, the tokens alive now arrive first."""
+    def liveliness(
+        self, key: str, handler: Handler, history: bool = True, stamped: bool = False
+    ) -> None:
+        """Liveliness changes under ``key`` (a wildcard), for ``handler(sample)``: samples
+        whose kind is PUT (alive) or DELETE (gone); with ``history``, the tokens alive
+        now arrive first."""
+        sink = self._sink(handler, None, stamped)
         self._declared.append(
-            self.session.liveliness().declare_subscriber(
-                key, self._sink(tag, None, stamped), history=history
-            )
+            self.session.liveliness().declare_subscriber(key, sink, history=history)
         )
 
-    def get(self, key: str, tag: str, context=None, timeout: float = 5.0) -> None:
-        """A query whose replies arrive on the queue as (tag, (context, reply)): the loop
-        never blocks on the network."""
+    def get(self, key: str, handler: Handler, context=None, timeout: float = 5.0) -> None:
+        """A query whose replies arrive on the queue for ``handler((context, reply))``:
+        the loop never blocks on the network."""
+        _callable(handler)
         self.session.get(
             key,
-            handler=lambda reply: self._put(self.queue, (tag, (context, reply))),
+            handler=lambda reply: self._put(self.queue, (handler, (context, reply))),
             timeout=timeout,
         )
 
@@ -137,8 +165,9 @@ class Endpoints:
             self._declared.append(self._publishers[key])
         return self._publishers[key]
 
-    def drain(self, timeout: float) -> Iterator[tuple[str, Any]]:
-        """What arrived: waits up to ``timeout`` for the first item, then takes the rest."""
+    def drain(self, timeout: float) -> Iterator[tuple[Handler, Any]]:
+        """What arrived, as (handler, item): waits up to ``timeout`` for the first, then
+        takes the rest."""
         try:
             # (a timed get of 0 s still takes the condition-variable path: far slower)
             yield self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()
@@ -158,6 +187,16 @@ class Endpoints:
                 log.debug("undeclare: %s", exc)
         self._declared.clear()
         self._publishers.clear()
+
+
+def _callable(handler) -> None:
+    if not callable(handler):  # (a tag of the old second dispatch, say)
+        raise TypeError(f"handler: expected a function of the item, got {handler!r}")
+
+
+def name_of(handler: Handler) -> str:
+    """A handler's name, for a log line (a bound method's, or the queryable's key)."""
+    return getattr(handler, "__name__", type(handler).__name__)
 
 
 def request_of(query) -> dict[str, Any]:

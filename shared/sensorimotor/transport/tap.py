@@ -5,7 +5,7 @@ samples the replies the bus does not carry as puts
 
 A subclass gives :meth:`Tap.on_put`, :meth:`Tap.on_alive` and :meth:`Tap.on_reply`
 (topics relative to the robot's prefix, with the wall time of arrival in ns), and
-:meth:`Tap.on_other` for its own tags (a control queryable)."""
+declares its own endpoints (a control queryable) with their handlers on ``ep``."""
 
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ class Tap:
         self.refused = 0  # bus items that could not be taken (a key of another robot)
 
     def declare_tap(self) -> None:
-        self.ep.subscribe(self.keys.everything, "bus", stamped=True)
-        self.ep.liveliness(self.keys.all_alive, "alive", stamped=True)
+        self.ep.subscribe(self.keys.everything, self._bus, stamped=True)
+        self.ep.liveliness(self.keys.all_alive, self._alive, stamped=True)
 
     # ------------------------------------------------------------ for subclasses
     def on_put(self, topic: str, payload: bytes, log_ns: int) -> None:
@@ -36,19 +36,16 @@ class Tap:
     def on_reply(self, topic: str, payload: bytes, log_ns: int) -> None:
         raise NotImplementedError
 
-    def on_other(self, tag: str, item) -> None:
-        """An item of the subclass's own tags."""
-
     def tick(self) -> None:
         """Once per loop: ask for the sampled replies that are due."""
         for rel in self.sampler.due():
-            self.ep.get(f"{self.keys.prefix}/{rel}", "reply", context=rel, timeout=2.0)
+            self.ep.get(f"{self.keys.prefix}/{rel}", self._reply, context=rel, timeout=2.0)
 
     def ask_info(self, name: str) -> None:
         """A sensor's announcement, asked when its token appears (not a service's)."""
         if name not in NOT_SENSORS:
             try:
-                self.ep.get(self.keys.sensor_info(name), "reply", context="info")
+                self.ep.get(self.keys.sensor_info(name), self._reply, context="info")
             except ValueError:  # a token name that is no sensor id
                 self.refused += 1
 
@@ -60,27 +57,26 @@ class Tap:
             self.refused += 1
             return None
 
-    def dispatch(self, tag: str, item) -> None:
-        if tag == "bus":
-            log_ns, sample = item
-            topic = self._topic(sample.key_expr)
-            if topic is not None and sample.kind == zenoh.SampleKind.PUT:  # (a delete: none)
-                self.on_put(topic, sample.payload.to_bytes(), log_ns)
-        elif tag == "alive":
-            log_ns, sample = item
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
-            self.on_alive(name, sample.kind == zenoh.SampleKind.PUT, log_ns)
-        elif tag == "reply":
-            _, reply = item
-            if reply.ok is not None:
-                topic = self._topic(reply.ok.key_expr)
-                if topic is not None:
-                    self.on_reply(topic, reply.ok.payload.to_bytes(), time.time_ns())
-        else:
-            self.on_other(tag, item)
+    def _bus(self, item) -> None:
+        log_ns, sample = item
+        topic = self._topic(sample.key_expr)
+        if topic is not None and sample.kind == zenoh.SampleKind.PUT:  # (a delete: none)
+            self.on_put(topic, sample.payload.to_bytes(), log_ns)
+
+    def _alive(self, item) -> None:
+        log_ns, sample = item
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.on_alive(name, sample.kind == zenoh.SampleKind.PUT, log_ns)
+
+    def _reply(self, item) -> None:
+        _, reply = item
+        if reply.ok is not None:
+            topic = self._topic(reply.ok.key_expr)
+            if topic is not None:
+                self.on_reply(topic, reply.ok.payload.to_bytes(), time.time_ns())
 
     def run(self, stop) -> None:
         while not stop.is_set():
-            for tag, item in self.ep.drain(timeout=0.05):
-                self.dispatch(tag, item)
+            for handler, item in self.ep.drain(timeout=0.05):
+                handler(item)
             self.tick()
