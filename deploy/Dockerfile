@@ -36,4 +36,4 @@ COPY services /app/services
 RUN python -m compileall -q /app/shared /app/services
 
 # No service by default: docker-compose.yml gives each its command.
-CMD ["python", "-m", "sensorimotor.cli", "--help"]
+CMD ["python", "-m", "services.cli", "--help"]

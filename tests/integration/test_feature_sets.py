@@ -33,7 +33,7 @@ def _up(stack: LocalStack, *args: str, env=None):
     and up must have exited 0."""
     proc = subprocess.Popen(
         [
-            *(sys.executable, "-m", "sensorimotor.cli", "up", "--lockstep"),
+            *(sys.executable, "-m", "services.cli", "up", "--lockstep"),
             *("--robot", stack.robot, "--router", stack.endpoint, *args),
         ],
         stdout=subprocess.PIPE,
@@ -162,7 +162,7 @@ def test_sensorimotor_explore_tours_the_beam_and_places_the_distributed_units(re
         wait_for_features(stack)
         out = subprocess.run(
             [
-                *(sys.executable, "-m", "sensorimotor.cli", "explore", "--poses", "3"),
+                *(sys.executable, "-m", "services.cli", "explore", "--poses", "3"),
                 *("--shape", "3", "--robot", stack.robot, "--router", stack.endpoint),
             ],
             capture_output=True,

@@ -112,7 +112,7 @@ def _converged(endpoint: str, timeout: float, conf=None, robot: str = ROBOT) -> 
 def _up(port: int, tmp_path, name: str, robot: str = ROBOT) -> subprocess.Popen:
     return subprocess.Popen(
         [
-            *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", robot, "--lockstep"),
+            *(sys.executable, "-m", "services.cli", "up", "--robot", robot, "--lockstep"),
             *("--scene", "planar", "--router", f"tcp/127.0.0.1:{port}"),
             *("--state-dir", str(tmp_path / name)),
         ],

@@ -224,7 +224,7 @@ def test_sensorimotor_up_runs_the_whole_stack_and_ctrl_c_stops_it(port):
         [
             sys.executable,
             "-m",
-            "sensorimotor.cli",
+            "services.cli",
             "up",
             "--scene",
             "beam",

@@ -30,7 +30,7 @@ def updates(procs) -> int:
 
 def cli(procs, *args, timeout=120):
     return subprocess.run(
-        [sys.executable, "-m", "sensorimotor.cli", *args],
+        [sys.executable, "-m", "services.cli", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,

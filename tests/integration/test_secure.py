@@ -193,7 +193,7 @@ def test_the_cli_logs_in_with_its_zenoh_config_and_the_loop_converges(stack, sec
     from tests.integration.conftest import converged
 
     converged(stack, timeout=60)
-    cmd = [sys.executable, "-m", "sensorimotor.cli", "status", "--robot", stack.robot]
+    cmd = [sys.executable, "-m", "services.cli", "status", "--robot", stack.robot]
     cmd += ["--router", stack.endpoint]
     out = subprocess.run(
         [*cmd, "--zenoh-config", str(secrets / "operator.json5")],

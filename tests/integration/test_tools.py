@@ -25,7 +25,7 @@ def sim(procs):
 
 def cli(procs, *args, timeout=60):
     return subprocess.run(
-        [sys.executable, "-m", "sensorimotor.cli", *args]
+        [sys.executable, "-m", "services.cli", *args]
         + ([] if procs is None else ["--robot", procs.robot, "--router", procs.endpoint]),
         cwd=ROOT,
         capture_output=True,
@@ -96,7 +96,7 @@ def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
         [
             sys.executable,
             "-m",
-            "sensorimotor.cli",
+            "services.cli",
             "status",
             "--watch",
             "0.5",
@@ -133,7 +133,7 @@ def test_status_watch_refreshes_in_place_until_ctrl_c(procs):
 def test_swap_without_a_compose_stack_says_so_and_starts_nothing():
     """Against a stack of ``sensorimotor up`` (or none) there is no container to stop:
     swap refuses, where it once exited 0 and started a stray compose project."""
-    from sensorimotor.cli import compose_command
+    from services.cli.app import compose_command
 
     compose = compose_command()
     try:

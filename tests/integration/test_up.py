@@ -13,7 +13,7 @@ import time
 import pytest
 import zenoh
 
-from sensorimotor.cli import available_services, scene_services
+from services.cli.app import available_services, scene_services
 from tests.conftest import client_config, free_port
 from tests.harness import ROOT
 
@@ -55,7 +55,7 @@ def _up_beam(port: int, robot: str, env=None):
     endpoint = f"tcp/127.0.0.1:{port}"
     expected = {"router"} | {s for s in scene_services("beam") if s in available_services()}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sensorimotor.cli", "up", "--robot", robot, "--router", endpoint],
+        [sys.executable, "-m", "services.cli", "up", "--robot", robot, "--router", endpoint],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -91,7 +91,7 @@ def test_up_rejects_an_unknown_service_by_name(port):
         [
             sys.executable,
             "-m",
-            "sensorimotor.cli",
+            "services.cli",
             "up",
             "--services",
             "teleporter",
@@ -108,7 +108,7 @@ def test_up_rejects_an_unknown_service_by_name(port):
 
 def test_up_rejects_a_malformed_router_endpoint():
     out = subprocess.run(
-        [sys.executable, "-m", "sensorimotor.cli", "up", "--router", "7447"],
+        [sys.executable, "-m", "services.cli", "up", "--router", "7447"],
         capture_output=True,
         text=True,
         timeout=30,
@@ -124,7 +124,7 @@ def test_services_do_not_outlive_a_killed_up(port):
         [
             sys.executable,
             "-m",
-            "sensorimotor.cli",
+            "services.cli",
             "up",
             "--robot",
             "killtest",
@@ -198,7 +198,7 @@ def test_up_refuses_bad_settings_before_starting_anything(port, env, args, messa
         [
             sys.executable,
             "-m",
-            "sensorimotor.cli",
+            "services.cli",
             "up",
             "--router",
             f"tcp/127.0.0.1:{port}",
@@ -220,7 +220,7 @@ def test_up_honours_sensorimotor_scene(port):
     env = {k: v for k, v in os.environ.items() if not k.startswith("SENSORIMOTOR_")}
     proc = subprocess.Popen(
         [
-            *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "scenetest"),
+            *(sys.executable, "-m", "services.cli", "up", "--robot", "scenetest"),
             *("--router", endpoint, "--services", "sim"),
         ],
         stdout=subprocess.PIPE,
@@ -288,7 +288,7 @@ def test_up_restarts_a_service_and_the_router_that_die(port):
             sv = board["services"][name]
             assert sv["restarts"] == 1 and sv["last_exit"] == -9 and sv["running"], board
         assert board["services"]["sim"]["restarts"] == 0
-        cli = [sys.executable, "-m", "sensorimotor.cli"]
+        cli = [sys.executable, "-m", "services.cli"]
         status = subprocess.run(
             [*cli, "status", "--robot", "rs", "--router", endpoint],
             capture_output=True,
@@ -307,7 +307,7 @@ def test_up_restarts_a_service_and_the_router_that_die(port):
 
 
 def test_restarts_back_off_while_a_service_keeps_exiting_and_reset_once_it_runs():
-    from sensorimotor.cli import Restarts
+    from services.cli.app import Restarts
 
     now = [0.0]
     r = Restarts(clock=lambda: now[0])
@@ -328,7 +328,7 @@ def test_up_refuses_a_port_another_process_holds(port):
         held.bind(("127.0.0.1", port))
         held.listen()
         out = subprocess.run(
-            [sys.executable, "-m", "sensorimotor.cli", "up", "--router", f"tcp/127.0.0.1:{port}"],
+            [sys.executable, "-m", "services.cli", "up", "--router", f"tcp/127.0.0.1:{port}"],
             capture_output=True,
             text=True,
             timeout=60,
@@ -364,7 +364,7 @@ def test_two_ups_of_one_robot_do_not_share_a_state_folder(port, tmp_path):
         alive(endpoint, "sharedstate", expected)
         out = subprocess.run(
             [
-                *(sys.executable, "-m", "sensorimotor.cli", "up", "--robot", "sharedstate"),
+                *(sys.executable, "-m", "services.cli", "up", "--robot", "sharedstate"),
                 *("--router", f"tcp/127.0.0.1:{free_port()}"),
             ],
             capture_output=True,

@@ -20,7 +20,7 @@ import uuid
 import numpy as np
 import pytest
 
-from sensorimotor.cli import compose_command
+from services.cli.app import compose_command
 from tests.conftest import free_port
 from tests.harness import NoReply
 from tests.integration.conftest import ROOT, Procs, wait_for

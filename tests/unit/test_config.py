@@ -316,7 +316,7 @@ def typing_hints(cls):
 
 
 def test_the_state_folder_is_the_robots_own_and_fresh_moves_what_it_holds_aside(tmp_path):
-    from sensorimotor.cli import claim_state_folder, state_folder
+    from services.cli.app import claim_state_folder, state_folder
 
     env = {"XDG_STATE_HOME": str(tmp_path)}
     assert state_folder("arm", environ=env) == tmp_path / "sensorimotor" / "arm"

@@ -116,6 +116,9 @@ def test_the_wheel_carries_the_services_and_every_scenes_model(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for svc in ("router", "sim", "sensor", "camera", "tracker", "estimator", "controller"):
         assert f"services/{svc}/main.py" in names, svc
+    assert {"services/cli/app.py", "services/cli/__main__.py"} <= names  # (the command)
+    (entry,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    assert "sensorimotor = services.cli.app:main" in zipfile.ZipFile(wheel).read(entry).decode()
     for cls in SCENES.values():
         assert f"sensorimotor/scenes/{cls.xml}" in names, cls.xml
 
@@ -195,31 +198,34 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-#: The library's imports of the service shells that are left, all in the command line
-#: (issue 26 moves it above the library): none may be added.
-UPWARD = {
-    ("sensorimotor.cli", "services"),
-    ("sensorimotor.cli", "services.sensor.main"),
-    ("sensorimotor.cli_recording", "services.recorder.main"),
-}
-
-
-def test_the_import_graph_has_no_cycle_and_no_new_upward_import():
+def test_the_import_graph_has_no_cycle_and_no_upward_import():
+    """The layers, bottom up: the library (shared/sensorimotor), the service shells, and
+    the command line (services/cli), which may import both; the library imports neither
+    (its command line imported three service modules once, and two of its modules each
+    other)."""
     graph = _import_graph()
     assert len(graph) > 70 and "sensorimotor.logic.fusion" in graph["services.estimator.main"]
     assert _cycles(graph) == []
-    upward = {
+    upward = sorted(
         (m, t)
         for m, targets in graph.items()
         for t in targets
         if m.startswith("sensorimotor") and t.startswith("services")
-    }
-    assert upward <= UPWARD, sorted(upward - UPWARD)
-    # the check finds what it is for: a cycle such as cli ↔ cli_recording, once here
-    graph["sensorimotor.cli_bus"].add("sensorimotor.cli")
-    assert _cycles(graph) == [
-        ["sensorimotor.cli", "sensorimotor.cli_bus", "sensorimotor.cli_recording"]
+    )
+    assert upward == []
+    shells = [
+        (m, t)
+        for m, targets in graph.items()
+        for t in targets
+        if not m.startswith("services.cli") and t.startswith("services.cli")
     ]
+    assert shells == []
+    assert {"services.recorder.main", "services.sensor.main"} <= graph["services.cli.app"] | (
+        graph["services.cli.recording"]
+    )
+    # the check finds what it is for: a cycle such as app ↔ recording, once here
+    graph["services.cli.bus"].add("services.cli.app")
+    assert _cycles(graph) == [["services.cli.app", "services.cli.bus", "services.cli.recording"]]
 
 
 def test_every_endpoint_names_its_handler_where_it_is_declared():

@@ -261,7 +261,7 @@ def test_the_json_schemas_accept_real_messages_and_refuse_broken_ones():
 
 
 def test_the_schema_files_in_docs_are_what_messages_says():
-    from sensorimotor import cli
+    from services.cli import app as cli
 
     out = Path(__file__).resolve().parents[2] / "docs" / "schemas"
     assert cli.main(["schemas", "--check", "--out", str(out)]) == 0

@@ -1,7 +1,7 @@
 """The command line's bus client: a plain client session to the router from the
 ``--robot``/``--router``/``--connect-timeout``/``--zenoh-config`` arguments, and one
-query's first reply.  Its own module so that ``cli`` and ``cli_recording`` both take
-it from here (the second once took it from the first, which imports the second: a
+query's first reply.  Its own module so that ``app`` and ``recording`` both take it
+from here (the second once took it from the first, which imports the second: a
 cycle)."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The CLI's recording commands: ``record``, ``recorder``, ``info``, ``replay``, ``report``
-(registered by :func:`add_parsers`; :mod:`sensorimotor.cli` holds the rest)."""
+(registered by :func:`add_parsers`; :mod:`services.cli.app` holds the rest)."""
 
 from __future__ import annotations
 
@@ -100,7 +100,7 @@ class _Until:
 
 
 def cmd_record(a) -> int:
-    from sensorimotor import cli_bus
+    from services.cli import bus as cli_bus
 
     if a.service:
         with cli_bus.client(a) as session:
@@ -171,8 +171,8 @@ def cmd_record(a) -> int:
 
 
 def cmd_recorder(a) -> int:
-    from sensorimotor import cli_bus
     from sensorimotor.keys import Keys
+    from services.cli import bus as cli_bus
 
     body = {"op": a.op, **({"name": a.name} if a.name else {})}
     with cli_bus.client(a) as session:

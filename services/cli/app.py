@@ -16,6 +16,9 @@ With no router at ``--router`` a bus command says so in one line and exits 1.  E
 bus command takes ``--zenoh-config FILE`` (default ``$ZENOH_CONFIG``), a Zenoh JSON5
 file read first, for TLS and credentials (``--router tls/...``).
 
+The application layer: above the library and the services' shells, it may import both
+(the library imports neither it nor them).
+
 ``up`` runs the stack as local processes: a Zenoh router on ``--router`` and then each
 service, as ``python -m services.<name>.main``, every line of their output prefixed with
 the service's name.  Ctrl-C (SIGINT) or SIGTERM stops them all: SIGINT to each service,
@@ -34,22 +37,17 @@ import threading
 import time
 from pathlib import Path
 
-from sensorimotor import cli_bus
 from sensorimotor.transport import launch
+from services.cli import bus as cli_bus
 
 #: The repository root when run from a checkout (services/ beside shared/), else None:
 #: an installed package has ``services`` importable on its own.
 CHECKOUT = launch.CHECKOUT
 
 
-def _services_dir() -> Path | None:
-    if CHECKOUT is not None:
-        return CHECKOUT / "services"
-    try:
-        import services
-    except ImportError:
-        return None
-    return Path(services.__file__).resolve().parent
+def _services_dir() -> Path:
+    """services/, this package's parent (in a checkout and in an installed package)."""
+    return Path(__file__).resolve().parents[1]
 
 
 def scene_services(scene: str) -> list[str]:
@@ -63,11 +61,10 @@ def scene_services(scene: str) -> list[str]:
 def available_services() -> list[str]:
     """Services that exist here: services/<name>/main.py (the router and the generic
     sensor shell aside)."""
-    where = _services_dir()
-    if where is None or not where.is_dir():
-        return []
     return sorted(
-        p.parent.name for p in where.glob("*/main.py") if p.parent.name not in ("router", "sensor")
+        p.parent.name
+        for p in _services_dir().glob("*/main.py")
+        if p.parent.name not in ("router", "sensor")
     )
 
 
@@ -1170,7 +1167,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--check", action="store_true", help="exit 1 unless they are up to date")
     sc.set_defaults(func=cmd_schemas)
 
-    from sensorimotor.cli_recording import add_parsers
+    from services.cli.recording import add_parsers
 
     add_parsers(sub, _bus_arguments)
 
