@@ -60,13 +60,9 @@ in ``near_singular``); u is never longer than the workspace box in any coordinat
 as a whole so that its direction is kept.
 
 **A tour** (:meth:`Servo.start_tour`, the paper's exploration phase, for the estimator
-to place its units): the robot visits ``poses`` key poses, the first where it stands and
-the others drawn in the workspace box, and at each makes n orthogonal probes of
-``amplitude`` of the box's width, out and back, moving at most ``step`` of the box's width
-per action, with status ``exploring``; then it goes back to the first pose and the law
-resumes.  Features must be fresh (stale ones hold it, as ever); a lost one does not stop
-it (a pose may be out of view).  A waypoint it cannot reach in ``TOUR_PATIENCE`` actions
-(a joint limit short of the box) is skipped, and counted.
+to place its units: :class:`~sensorimotor.logic.tour.Tour`) takes the actions, with
+status ``exploring``, until it is done; then the law resumes.  Features must be fresh
+(stale ones hold it, as ever); a lost one does not stop it (a pose may be out of view).
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while the law's u
@@ -104,6 +100,8 @@ import numpy as np
 from sensorimotor import _validate as check
 from sensorimotor import defaults
 from sensorimotor.control import action, action_in_box, pushed_beyond
+from sensorimotor.logic.tour import Tour, inwards
+from sensorimotor.logic.tour import check as tour_settings
 from sensorimotor.maths import sat
 from sensorimotor.messages import Features
 from sensorimotor.scenes import FeatureSet, scene_class
@@ -119,10 +117,6 @@ NOISE_FLOOR = 3.0
 #: of 1e308 raised in sat() outside any error boundary, and, kept in the state file,
 #: stopped the controller at every restart).
 MAX_SCALED = 1e6
-#: Actions without progress towards a tour's waypoint before it is skipped.
-TOUR_PATIENCE = 20
-#: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
-TOUR_LIMITS = {"poses": (1, 100), "amplitude": (1e-4, 0.25), "step": (1e-4, 0.5)}
 
 
 @dataclass
@@ -262,7 +256,7 @@ class Servo:
         self.explore_wait = check.count("explore_wait", explore_wait)
         self._explored: dict[int, int] = {}  # probes so far of each unknown column
         self._known: set[int] = set()  # columns seen non-zero
-        self._tour: dict[str, Any] | None = None  # a tour under way (start_tour)
+        self._tour: Tour | None = None  # a tour under way (start_tour)
         self._since_probe = 0  # actions since the last exploring probe
         self._probe_back: np.ndarray | None = None  # the return from the last probe
         self._exploring = False  # in an episode of exploration
@@ -385,71 +379,18 @@ class Servo:
             setattr(self, name, value)
         return self.gains()
 
-    def start_tour(
-        self,
-        poses: int = 6,
-        amplitude: float = 0.05,
-        step: float = 0.05,
-        seed: int = 0,
-        key_poses=None,
-        settle: int = 3,
-    ) -> dict[str, Any]:
-        """Begin a tour of ``poses`` key poses with ``amplitude``-wide probes (module notes);
-        ``key_poses`` (k × n, inside the box) are visited first, after the pose the robot
-        stands at, and drawn ones complete them to ``poses``.  At each waypoint the robot
-        stands still for ``settle`` actions, so that each probe starts from a settled
-        body (an elastic beam rings after a sharp move, and the estimator starts the
-        next secant from the features of a robot at rest).  ValueError naming a setting
-        out of :data:`TOUR_LIMITS`, or when the robot's pose and box are not known yet."""
-        for name, value in (("poses", poses), ("amplitude", amplitude), ("step", step)):
-            lo, hi = TOUR_LIMITS[name]
-            ok = isinstance(value, int) if name == "poses" else isinstance(value, int | float)
-            if isinstance(value, bool) or not ok or not lo <= value <= hi:
-                kind = "an integer" if name == "poses" else "a number"
-                raise ValueError(f"{name}: expected {kind} in [{lo:g}, {hi:g}], got {value!r}")
-        for name, value, top in (("seed", seed, 2**32), ("settle", settle, 100)):
-            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
-                raise ValueError(f"{name}: expected an integer in [0, {top}], got {value!r}")
+    def start_tour(self, **settings) -> dict[str, Any]:
+        """Begin a tour from where the robot stands (:class:`~sensorimotor.logic.tour.Tour`
+        and its settings: poses, amplitude, step, seed, key_poses, settle).  ValueError
+        naming a setting out of range, or when the robot's pose and box are not known
+        yet."""
+        tour_settings(**settings)  # (what is wrong with them first)
         if self.bounds is None or self.x is None:
             raise ValueError("explore: the robot's pose and workspace box are not known yet")
-        lo, hi = self.bounds
-        w = hi - lo
-        rng = np.random.default_rng(seed)
-        margin = min(0.45, amplitude + 0.05) * w  # room for the probes
-        keys = [self.x.copy()]
-        if key_poses is not None:
-            try:
-                given = np.array(key_poses, dtype=float).reshape(-1, self.n)
-            except (TypeError, ValueError):
-                given = None
-            if given is None or not np.isfinite(given).all() or len(given) >= poses:
-                raise ValueError(
-                    f"key_poses: expected fewer than {poses} poses of {self.n} finite numbers"
-                )
-            if not ((given >= lo) & (given <= hi)).all():
-                raise ValueError("key_poses: expected poses inside the workspace box")
-            keys += list(given)
-        keys += [rng.uniform(lo + margin, hi - margin) for _ in range(poses - len(keys))]
-        waypoints: list[tuple[np.ndarray, int, str]] = []
-        for k, p in enumerate(keys):
-            waypoints.append((p, k, "moving"))
-            for j in range(self.n):
-                out = p.copy()
-                out[j] += _inwards(p, j, amplitude * w[j], lo, hi)
-                waypoints += [(out, k, f"probing {self.task[j]}"), (p, k, "back")]
-        waypoints.append((keys[0], 0, "returning"))
+        tour = Tour(self.x, self.bounds, self.task, **settings)
         self._probe_back = None  # the tour starts where the robot stands, and ends there
-        self._tour = {
-            "waypoints": waypoints,
-            "index": 0,
-            "poses": poses,
-            "step": float(step),
-            "best": np.inf,
-            "stalled": 0,
-            "settle": settle,
-            "resting": 0,
-        }
-        return {"ok": True, "op": "explore", "poses": poses, "waypoints": len(waypoints)}
+        self._tour = tour
+        return {"ok": True, "op": "explore", "poses": tour.poses, "waypoints": len(tour.waypoints)}
 
     def cancel_tour(self) -> dict[str, Any]:
         """End a tour where the robot stands (the law resumes)."""
@@ -459,61 +400,20 @@ class Servo:
 
     def tour(self) -> dict[str, Any] | None:
         """Where a tour under way stands, or None."""
-        t = self._tour
-        if t is None:
-            return None
-        i = min(t["index"], len(t["waypoints"]) - 1)
-        _, k, what = t["waypoints"][i]
-        return {
-            "pose": k + 1,
-            "poses": t["poses"],
-            "waypoint": t["index"] + 1,
-            "waypoints": len(t["waypoints"]),
-            "doing": what,
-        }
+        return None if self._tour is None else self._tour.where()
 
     def _tour_step(self):
-        """The next action of the tour: towards its waypoint, at most ``step`` of the
-        box's width in any coordinate (scaled as a whole); the next waypoint once there."""
+        """The tour's next action, or, once it is done, a hold and the law from here."""
         t = self._tour
-        lo, hi = self.bounds
-        w = hi - lo
-        wps = t["waypoints"]
-        settling = "tour: standing still, for the body to settle"
-        if t["resting"] > 0:
-            t["resting"] -= 1
-            return self._emit(np.zeros(self.n), "exploring", settling, "tour_steps")
-        while t["index"] < len(wps):
-            d = wps[t["index"]][0] - self.x
-            gap = float(np.max(np.abs(d) / np.where(w > 0, w, 1.0)))
-            if gap <= 1e-6:
-                t["index"] += 1
-                t["best"], t["stalled"] = np.inf, 0
-                if t["settle"]:
-                    t["resting"] = t["settle"] - 1
-                    return self._emit(np.zeros(self.n), "exploring", settling, "tour_steps")
-                continue
-            if gap < 0.99 * t["best"]:
-                t["best"], t["stalled"] = gap, 0
-            else:
-                t["stalled"] += 1
-            if t["stalled"] < TOUR_PATIENCE:
-                break
-            self.counts["tour_skipped"] += 1  # unreachable (a joint limit short of the box)
-            t["index"] += 1
-            t["best"], t["stalled"] = np.inf, 0
-        else:
+        skipped = t.skipped
+        move = t.next(self.x)
+        self.counts["tour_skipped"] += t.skipped - skipped
+        if move is None:
             self._tour = None
             self.counts["tours"] += 1
             self.e0_norm = None  # the law resumes from here: its error is measured afresh
             return self._hold(np.zeros(self.n), "holding", "tour done; the law resumes")
-        over = float(np.max(np.abs(d) / (t["step"] * np.where(w > 0, w, np.inf))))
-        u = d / max(1.0, over)
-        info = self.tour()
-        why = (
-            f"tour: key pose {info['pose']} of {info['poses']}, {info['doing']} "
-            f"(waypoint {info['waypoint']} of {info['waypoints']})"
-        )
+        u, why = move
         return self._emit(u, "exploring", why, "tour_steps")
 
     def gains(self) -> dict[str, Any]:
@@ -935,7 +835,7 @@ class Servo:
         u = np.zeros(self.n)
         if self.bounds is not None and self.x is not None:
             lo, hi = self.bounds
-            u[j] = _inwards(self.x, j, step * (hi[j] - lo[j]), lo, hi)
+            u[j] = inwards(self.x, j, step * (hi[j] - lo[j]), lo, hi)
         else:
             u[j] = step
         if self.x is not None:
@@ -1078,14 +978,6 @@ class BoundProbe:
         u[j] = -float(sides[j]) * self.fraction * (hi[j] - lo[j])
         self._count.reset()
         return u
-
-
-def _inwards(x: np.ndarray, j: int, size: float, lo: np.ndarray, hi: np.ndarray) -> float:
-    """A step of ``size`` along coordinate j from x, towards its farther bound and never
-    past it (signed)."""
-    up = hi[j] - x[j] >= x[j] - lo[j]
-    room = (hi[j] - x[j]) if up else (x[j] - lo[j])
-    return min(size, max(room, 0.0)) * (1.0 if up else -1.0)
 
 
 def _within_scale(name: str, y: np.ndarray, fs: FeatureSet) -> np.ndarray:
