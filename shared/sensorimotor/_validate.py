@@ -56,6 +56,17 @@ def scalar(name: str, value, *, minimum: float = 0.0, strict: bool = False) -> f
     return x
 
 
+def positive(name: str, value, zero: bool = False) -> float:
+    """A finite number > 0 (``zero``: >= 0), given as a number (not a bool, not a string):
+    a setting's check, its message naming it."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not np.isfinite(v) or v < 0 or (v == 0 and not zero):
+        raise ValueError(f"{name}: expected a number {'>= 0' if zero else '> 0'}, got {value!r}")
+    return v
+
+
 def count(name: str, value) -> int:
     """An integer >= 0 (a bool is not one)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:

@@ -16,7 +16,8 @@ Status, as ``controller/state`` reports it:
   robot nearly stands is reached when the error is noise), still acting (the law's own
   u is then small); it stays converged until both are exceeded twice over.  A target
   re-sent unchanged changes nothing (e₀ included).  ``controller/state`` reports both
-  tests (``converged_relative``, ``within_tolerance``).  While converging, an error that
+  tests (``converged_relative``, ``within_tolerance``; the judge:
+  :class:`~sensorimotor.logic.convergence.Convergence`).  While converging, an error that
   has not improved by 1% in ``stall_after`` actions gets the reason ``no progress for N
   actions`` (with the workspace bound it is pinned at, if any): an unreachable target
   says so;
@@ -100,6 +101,7 @@ import numpy as np
 from sensorimotor import _validate as check
 from sensorimotor import defaults
 from sensorimotor.control import action, action_in_box, pushed_beyond
+from sensorimotor.logic.convergence import Convergence, NoProgress
 from sensorimotor.logic.tour import Tour, inwards
 from sensorimotor.logic.tour import check as tour_settings
 from sensorimotor.maths import sat
@@ -110,8 +112,6 @@ _D = defaults.CONTROLLER
 #: Bounds of the gains: λ beyond 2 overshoots even with the true Jacobian; a damping of
 #: 1e300 or a limit of 1e-300 gave u = 0 while the status said converging.
 GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
-#: |yᵢ − yᵢ*| within this many times feature i's declared σ is reached (the default tolerance).
-NOISE_FLOOR = 3.0
 #: The largest |yᵢ − yᵢ*| / sᵢ, and |yᵢ*| / sᵢ, taken (sᵢ: feature i's scale): beyond it a
 #: target or a measurement is absurd, and the law's arithmetic would overflow (a target
 #: of 1e308 raised in sat() outside any error boundary, and, kept in the state file,
@@ -250,8 +250,8 @@ class Servo:
         self.A_t: float | None = None  # the Jacobian's sim time
         self.recover_after = check.count("recover_after", recover_after)
         self.probe_after = check.count("probe_after", probe_after)
-        self.probe_fraction = _positive("probe_fraction", probe_fraction)
-        self.explore_fraction = _positive("explore_fraction", explore_fraction, zero=True)
+        self.probe_fraction = check.positive("probe_fraction", probe_fraction)
+        self.explore_fraction = check.positive("explore_fraction", explore_fraction, zero=True)
         self.explore_tries = check.count("explore_tries", explore_tries)
         self.explore_wait = check.count("explore_wait", explore_wait)
         self._explored: dict[int, int] = {}  # probes so far of each unknown column
@@ -266,7 +266,6 @@ class Servo:
         self.at_bounds: dict[str, str] = {}  # at a bound u pushes beyond: "lower"/"upper"
         self.x_good: np.ndarray | None = None  # the last pose with every feature measured
         self._lost_for = 0
-        self.e0_norm: float | None = None
         self.status, self.reason = "holding", "no features yet"
         self.last_u = np.zeros(self.n)
         # (x, u) of the last action that was the law's, for what the interface did with it
@@ -274,15 +273,8 @@ class Servo:
         self.conditioning: dict[str, Any] | None = None  # of Â at the last action
         self.gain = self.limit = self.damping = None
         self.set_gains(gain=gain, limit=limit, damping=damping)
-        self.stale_after = _positive("stale_after", stale_after)
-        self.converged_fraction = _positive("converged_fraction", converged_fraction)
-        self.tolerance = None if tolerance is None else check.vector("tolerance", tolerance)
-        if self.tolerance is not None and not (self.tolerance > 0).all():
-            raise ValueError(f"tolerance: expected positive numbers, got {self.tolerance}")
-        self.stall_after = check.count("stall_after", stall_after)
-        self._stall = _NoProgress(consecutive=True)
-        self.within_tolerance: bool | None = None
-        self.converged_relative: bool | None = None
+        self.stale_after = check.positive("stale_after", stale_after)
+        self.convergence = Convergence(converged_fraction, tolerance, stall_after)
         self._targets: dict[tuple[str, ...], np.ndarray] = {}  # y* set per feature set
         self._use(cls.feature_set())
         if target is not None:
@@ -295,7 +287,7 @@ class Servo:
         self.m = len(self.features)
         self.scale = np.asarray(fs.scale, dtype=float)
         self.target = self._targets.get(fs.names, np.asarray(fs.target, dtype=float))
-        self.e0_norm = None
+        self.convergence.restart()
 
     # ------------------------------------------------------------- settings
     def set_target(self, target) -> np.ndarray:
@@ -329,8 +321,7 @@ class Servo:
         self.target_features = list(fs.names)
         if fs is self.feature_set and not same:  # (re-sent unchanged: nothing changes)
             self.target = y
-            self.e0_norm = None  # measured at the next features
-            self._stall.reset()
+            self.convergence.restart(stall=True)  # e₀ measured at the next features
             self._bound_probe.reset()  # its best error was the old target's
         return y
 
@@ -357,7 +348,7 @@ class Servo:
         if self.feature_set.names in new:
             self.target = new[self.feature_set.names]
             self.target_features = list(self.feature_set.names)
-            self.e0_norm = None
+            self.convergence.restart()
 
     def set_gains(self, **changes) -> dict[str, Any]:
         """Set any of ``gain`` (λ), ``limit`` (the saturation; None: none) and ``damping``
@@ -371,7 +362,7 @@ class Servo:
             if name == "limit" and value is None:
                 new[name] = None  # no saturation
                 continue
-            new[name] = _positive(name, value, zero=name != "limit")
+            new[name] = check.positive(name, value, zero=name != "limit")
             lo, hi = GAIN_LIMITS[name]
             if not lo <= new[name] <= hi:
                 raise ValueError(f"{name}: expected a number in [{lo:g}, {hi:g}], got {value!r}")
@@ -411,7 +402,7 @@ class Servo:
         if move is None:
             self._tour = None
             self.counts["tours"] += 1
-            self.e0_norm = None  # the law resumes from here: its error is measured afresh
+            self.convergence.restart()  # the law resumes from here: e₀ measured afresh
             return self._hold(np.zeros(self.n), "holding", "tour done; the law resumes")
         u, why = move
         return self._emit(u, "exploring", why, "tour_steps")
@@ -634,8 +625,7 @@ class Servo:
             return self._hold(
                 u, "holding", f"y − y* beyond {MAX_SCALED:g} × the feature's scale: {names}"
             )
-        if self.e0_norm is None:
-            self.e0_norm = float(np.linalg.norm(e))
+        self.convergence.begin(e)
         if self._probe_back is not None:
             # back from the last probe: the robot explores where it stands, and a probe
             # that took a feature out of view (the inclusion out of its slice) undone
@@ -693,15 +683,8 @@ class Servo:
         at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k in kept)
         clipped = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k not in kept)
         norm = float(np.linalg.norm(e))
-        # converged below the fraction; converging again only above twice it (hysteresis,
-        # so that noise at the threshold does not flap the status)
-        # ... or within the sensors' noise: a target set near where the robot stands
-        # (e₀ itself of the order of σ) is reached when ‖e‖ is noise, not 5% of it
-        slack = 2.0 if self.status == "converged" else 1.0
-        tol = self.tolerances()
-        self.converged_relative = norm <= slack * self.converged_fraction * self.e0_norm
-        self.within_tolerance = bool(np.all(np.abs(e) <= slack * tol))
-        done = self.converged_relative or self.within_tolerance
+        # converged relatively or within the sensors' noise, with hysteresis
+        done = self.convergence.judge(e, self._sigma(), self.status == "converged")
         blocked = self._blocked()
         if sides is not None and not sides.any() and blocked.any():
             # pinned by a bound the box does not state (the beam's reach sphere, a joint
@@ -719,7 +702,7 @@ class Servo:
             return self._emit(probe, "converging", why, "probes")
         self.status = "converged" if done else "converging"
         reasons = []
-        stalled = self._stalled(norm, done)
+        stalled = self.convergence.stalled(norm, done)
         if stalled:
             reasons.append(f"no progress for {stalled} actions")
         if act.near_singular:
@@ -767,6 +750,10 @@ class Servo:
         self.last_u, self._law_from = back, None
         return back, self.status
 
+    def _sigma(self) -> np.ndarray:
+        """The declared σ of each feature servoed (KeyError: one not measured yet)."""
+        return np.array([self.latest[n].sigma for n in self.features])
+
     def _tolerance_report(self) -> list[float] | None:
         try:
             return self.tolerances().tolist()
@@ -774,20 +761,13 @@ class Servo:
             return None
 
     def tolerances(self) -> np.ndarray:
-        """The absolute test's |yᵢ − yᵢ*| per feature: ``tolerance``, else ``NOISE_FLOOR``
-        × the declared σ (0 where a sensor declares none: then only the relative test)."""
-        if self.tolerance is not None and self.tolerance.shape == (self.m,):
-            return self.tolerance
-        return NOISE_FLOOR * np.array([self.latest[n].sigma for n in self.features])
+        """The absolute test's |yᵢ − yᵢ*| per feature (:meth:`Convergence.tolerances`)."""
+        return self.convergence.tolerances(self._sigma())
 
-    def _stalled(self, norm: float, done: bool) -> int:
-        """Actions in a row, while converging, that did not bring the error 1% below its
-        best; that count once it reaches ``stall_after``, else 0."""
-        if done or not self.stall_after:
-            self._stall.reset()
-            return 0
-        count = self._stall.step(norm)
-        return count if count >= self.stall_after else 0
+    # (the judge's state, as the report and the tests read it)
+    e0_norm = property(lambda self: self.convergence.e0)
+    converged_relative = property(lambda self: self.convergence.relative)
+    within_tolerance = property(lambda self: self.convergence.within)
 
     def _rank_deficient(self) -> bool:
         """Whether Â (scaled: rows in comparable units) has rank below min(m, n)."""
@@ -891,7 +871,7 @@ class Servo:
             "stale_after": self.stale_after,
             "stale_periods": self.stale_periods,
             "conflicts": self.conflicts(now),
-            "converged_fraction": self.converged_fraction,
+            "converged_fraction": self.convergence.fraction,
             "converged_relative": self.converged_relative,
             "within_tolerance": self.within_tolerance,
             "tolerance": self._tolerance_report(),
@@ -925,27 +905,6 @@ class Servo:
         }
 
 
-class _NoProgress:
-    """Actions that did not bring the error 1% below its best so far: counted since the
-    last :meth:`reset`, or, ``consecutive``, since the last one that did."""
-
-    def __init__(self, consecutive: bool):
-        self.consecutive = consecutive
-        self.reset()
-
-    def reset(self) -> None:
-        self.count, self.best = 0, np.inf
-
-    def step(self, norm: float) -> int:
-        if norm < 0.99 * self.best:
-            self.best = norm
-            if self.consecutive:
-                self.count = 0
-        else:
-            self.count += 1
-        return self.count
-
-
 class BoundProbe:
     """The probe out of a workspace bound (module notes), for any loop on a position
     interface that clips at its box (the bench's bare loops use it too).
@@ -957,7 +916,7 @@ class BoundProbe:
 
     def __init__(self, after: int, fraction: float):
         self.after, self.fraction = after, fraction
-        self._count = _NoProgress(consecutive=False)
+        self._count = NoProgress(consecutive=False)
         self._turn = 0  # probes so far: which pinned coordinate is next
 
     def reset(self) -> None:
@@ -991,12 +950,3 @@ def _within_scale(name: str, y: np.ndarray, fs: FeatureSet) -> np.ndarray:
             f"({', '.join(f'{v:g}' for v in fs.scale)})"
         )
     return y
-
-
-def _positive(name: str, value, zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    v = float(value)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not zero):
-        raise ValueError(f"{name}: expected a number {'>= 0' if zero else '> 0'}, got {value!r}")
-    return v
