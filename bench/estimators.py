@@ -29,7 +29,7 @@ from sensorimotor.estimation import (  # noqa: E402
     KalmanBroyden,
     KalmanBroydenReference,
 )
-from sensorimotor.logic.servo import BoundProbe  # noqa: E402
+from sensorimotor.logic.bounds import BoundProbe  # noqa: E402
 from sensorimotor.problems import PlanarArmCamera, explore  # noqa: E402
 
 SIZES = [(2, 4), (5, 6), (50, 6), (200, 7), (1000, 7)]

@@ -43,17 +43,8 @@ sample stamped more than one robot state ahead of the newest is refused (``ahead
 ``state_seq`` of 10⁹ would be fresh forever).  With ``announced_only`` (the service's
 default) a sensor's features are used only while it holds its liveliness token.
 - ``exploring``: some columns of Â are unknown, and the law would never move their
-  coordinates to learn them: the estimator says so (``unknown`` in its Jacobian: zero
-  in A0 and never excited since, as from scratch, A0 = 0, or a column no motion of the
-  law has touched), or, from an estimator that does not say, Â is rank-deficient (rank
-  below min(m, n)) with columns exactly zero.  An episode of exploration then probes
-  every such column: that coordinate alone steps by ``explore_fraction`` of its box
-  width, inwards from the nearer bound, and the next action steps back (the robot
-  explores where it stands, and a probe that took a feature out of view, the inclusion
-  out of its slice, is undone): from A0 = 0, n orthogonal probes, back to back.  After
-  ``explore_wait`` actions for the estimate to catch up, a column still unknown is
-  probed again with twice the step, ``explore_tries`` times at most; then it counts as
-  truly zero.
+  coordinates to learn them: the robot probes each, in turn, and steps back
+  (:class:`~sensorimotor.logic.explore.Explorer`), or it tours key poses (below).
 
 ``conditioning`` reports Â's condition number at each action.  Beyond
 ``control.NEAR_SINGULAR`` the status stays what it is and ``reason`` says so (counted
@@ -67,26 +58,9 @@ status ``exploring``, until it is done; then the law resumes.  Features must be 
 
 At the position interface's workspace bounds (when the robot states them), ``reason``
 and ``at_bounds`` name each task coordinate that sits at a bound while the law's u
-would push it beyond.  The interface would clip that part of u to nothing, and what is
-left is not the law's answer for the others (on the redundant beam it raised the
-error from 0.26 to 1.9), so the coordinate is held and the law solved again for the
-free ones (:func:`~sensorimotor.control.action_in_box`: min ‖Â u + λ ē‖ with u_j = 0
-for the held).  Pinned there, Â's column for that coordinate is never corrected (the
-coordinate does not move), and a wrong-signed one keeps the robot pinned for good.  So
-once ``probe_after`` actions of one stay at the bound have not brought the error 1%
-below its best, one action probes (:class:`BoundProbe`): one pinned coordinate steps
-inwards by ``probe_fraction`` of its box width, the others stay, and the estimator sees
-that column at work; pinned in several, the next probe takes the next of them, in turn.
-(Stepping every pinned coordinate at once teaches Â only along their sum: on the
-planar arm, a wrong Â that had pinned the robot in a corner of its box was right along
-that sum, and took it back into the corner after every probe, for good.  Holding the
-pinned coordinates alone gets a robot out of a corner no more often: that is the
-probe's work.)  A bound the box does not state (the beam's reach sphere, inside the
-box) pins the same way, seen as the law's last u that the interface did not carry out
-(x moved by less than a tenth of it: x is the commanded pose, which moves by u exactly
-unless clipped); with no coordinate at the box, those are the ones probed, against
-the push.  (With the held law, the wrong-signed corner of ``test_recovery`` ended on
-the reach sphere, unmoved for 700 actions at 0.8 e₀, until these probes got it out.)
+would push it beyond; the coordinate is held and the law solved again for the free
+ones, and a stay pinned without progress gets one probe inwards
+(:mod:`sensorimotor.logic.bounds`, which says why).
 """
 
 from __future__ import annotations
@@ -100,9 +74,11 @@ import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor import defaults
-from sensorimotor.control import action, action_in_box, pushed_beyond
-from sensorimotor.logic.convergence import Convergence, NoProgress
-from sensorimotor.logic.tour import Tour, inwards
+from sensorimotor.control import action, action_in_box
+from sensorimotor.logic.bounds import BoundProbe, blocked, pinned
+from sensorimotor.logic.convergence import Convergence
+from sensorimotor.logic.explore import Explorer
+from sensorimotor.logic.tour import Tour
 from sensorimotor.logic.tour import check as tour_settings
 from sensorimotor.maths import sat
 from sensorimotor.messages import Features
@@ -175,8 +151,8 @@ class Servo:
     probe_fraction : float
         The probe's step, as a fraction of the coordinate's box width.
     explore_fraction : float
-        An unknown column's probe, as a fraction of the coordinate's box width (module
-        notes); 0 never explores.
+        An unknown column's probe, as a fraction of the coordinate's box width
+        (:class:`~sensorimotor.logic.explore.Explorer`); 0 never explores.
     explore_tries : int
         Probes of one unknown column, each twice the last, before it counts as zero.
     explore_wait : int
@@ -213,8 +189,6 @@ class Servo:
         self.A: np.ndarray | None = None
         self.A_wall: float | None = None
         self.A_method: str | None = None
-        # columns the estimator says are unknown (None: it does not say)
-        self._reported: list[int] | None = None
         self.counts = dict.fromkeys(
             (
                 "commands",
@@ -251,15 +225,9 @@ class Servo:
         self.recover_after = check.count("recover_after", recover_after)
         self.probe_after = check.count("probe_after", probe_after)
         self.probe_fraction = check.positive("probe_fraction", probe_fraction)
-        self.explore_fraction = check.positive("explore_fraction", explore_fraction, zero=True)
-        self.explore_tries = check.count("explore_tries", explore_tries)
-        self.explore_wait = check.count("explore_wait", explore_wait)
-        self._explored: dict[int, int] = {}  # probes so far of each unknown column
-        self._known: set[int] = set()  # columns seen non-zero
+        # the unknown columns' probes (logic/explore.py)
+        self.explorer = Explorer(self.task, explore_fraction, explore_tries, explore_wait)
         self._tour: Tour | None = None  # a tour under way (start_tour)
-        self._since_probe = 0  # actions since the last exploring probe
-        self._probe_back: np.ndarray | None = None  # the return from the last probe
-        self._exploring = False  # in an episode of exploration
         self._bound_probe = BoundProbe(self.probe_after, self.probe_fraction)  # pinned at a bound
         self.x: np.ndarray | None = None  # the robot's commanded pose (x_target) now
         self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # its workspace box
@@ -379,7 +347,7 @@ class Servo:
         if self.bounds is None or self.x is None:
             raise ValueError("explore: the robot's pose and workspace box are not known yet")
         tour = Tour(self.x, self.bounds, self.task, **settings)
-        self._probe_back = None  # the tour starts where the robot stands, and ends there
+        self.explorer.back = None  # the tour starts where the robot stands, and ends there
         self._tour = tour
         return {"ok": True, "op": "explore", "poses": tour.poses, "waypoints": len(tour.waypoints)}
 
@@ -541,7 +509,9 @@ class Servo:
             raise ValueError(f"unknown: {stray} are not task coordinates {self.task}")
         self.A, self.A_wall, self.A_method = A, self.clock(), method
         self.A_t = None if t is None else float(t)
-        self._reported = None if unknown is None else [self.task.index(nm) for nm in unknown]
+        self.explorer.reported = (
+            None if unknown is None else [self.task.index(nm) for nm in unknown]
+        )
 
     def on_state(self, x, x_min=None, x_max=None, seq=None, t=None) -> None:
         """The robot's pose (its ``x_target``) at the state the next action answers, and
@@ -626,22 +596,18 @@ class Servo:
                 u, "holding", f"y − y* beyond {MAX_SCALED:g} × the feature's scale: {names}"
             )
         self.convergence.begin(e)
-        if self._probe_back is not None:
+        ex = self.explorer
+        if ex.back is not None:
             # back from the last probe: the robot explores where it stands, and a probe
             # that took a feature out of view (the inclusion out of its slice) undone
-            back, self._probe_back = self._probe_back, None
-            return self._emit(back, "exploring", "back from the probe", "explorations")
-        if self.explore_fraction > 0 and (
-            self._exploring
-            or bool(self._reported)
-            or (self._reported is None and self._rank_deficient())
-        ):
-            # an episode, once begun, probes every unknown column (n probes from A0 = 0):
-            # stopping at rank m left the beam's other columns at zero, and it diverged
-            unknown = self._unknown_columns()
-            self._exploring = bool(unknown)
-            if unknown:
-                return self._explore(unknown)
+            return self._emit(ex.take_back(), "exploring", "back from the probe", "explorations")
+        if unknown := ex.due(self.A, self.scale):
+            u, why = ex.next(unknown, self.x, self.bounds)
+            if u is None:
+                return self._hold(np.zeros(self.n), "exploring", why)
+            if self.x is not None:
+                self.x_good = self.x.copy()  # every feature was measured here
+            return self._emit(u, "exploring", why, "explorations")
         # ē = sat(e / s, limit) · s: the saturation in scaled units, direction kept
         e_bar = sat(e / self.scale, self.limit) * self.scale
         # No action longer than the box in any coordinate, its direction kept: near a
@@ -672,9 +638,7 @@ class Servo:
         sides = None
         if held is not None:
             # pinned: held at a bound, or (when the law could not do without it) pushed
-            lo, hi = self.bounds
-            sides = np.where(held & (self.x >= hi), 1, 0) - np.where(held & (self.x <= lo), 1, 0)
-            sides = np.where(sides != 0, sides, pushed_beyond(self.x, u, lo, hi))
+            sides = pinned(held, self.x, u, *self.bounds)
             self.counts["held_at_bounds"] += bool(held.any())
             self.at_bounds = {
                 self.task[j]: "upper" if sides[j] > 0 else "lower" for j in np.flatnonzero(sides)
@@ -685,11 +649,11 @@ class Servo:
         norm = float(np.linalg.norm(e))
         # converged relatively or within the sensors' noise, with hysteresis
         done = self.convergence.judge(e, self._sigma(), self.status == "converged")
-        blocked = self._blocked()
-        if sides is not None and not sides.any() and blocked.any():
+        cut = blocked(self._law_from, self.x)
+        if sides is not None and not sides.any() and cut.any():
             # pinned by a bound the box does not state (the beam's reach sphere, a joint
             # limit): the interface did not move these coordinates as the law asked
-            sides = blocked
+            sides = cut
         if sides is None:
             self._bound_probe.reset()
         elif (probe := self._bound_probe.step(sides, *self.bounds, norm, done)) is not None:
@@ -769,61 +733,6 @@ class Servo:
     converged_relative = property(lambda self: self.convergence.relative)
     within_tolerance = property(lambda self: self.convergence.within)
 
-    def _rank_deficient(self) -> bool:
-        """Whether Â (scaled: rows in comparable units) has rank below min(m, n)."""
-        s = np.linalg.svd(self.A / self.scale[:, None], compute_uv=False)
-        return int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) < min(self.m, self.n)
-
-    def _unknown_columns(self) -> list[int]:
-        """Columns of Â that are unknown and not yet probed ``explore_tries`` times: those
-        the estimator says are, or, when it does not say, those exactly zero.  (An
-        estimator that has seen a column at work and still holds it at zero knows it is
-        zero: the ultrasound model's structure gives μ no elevation term.)  A column that
-        was known and is unknown again (the estimator was reset) starts afresh."""
-        if self._reported is None:
-            unknown = ~np.any(self.A != 0.0, axis=0)
-        else:
-            unknown = np.zeros(self.n, dtype=bool)
-            unknown[self._reported] = True
-        self._known |= {int(j) for j in np.flatnonzero(~unknown)}
-        for j in np.flatnonzero(unknown):
-            if int(j) in self._known:
-                self._known.discard(int(j))
-                self._explored.pop(int(j), None)
-        return [
-            int(j)
-            for j in np.flatnonzero(unknown)
-            if self._explored.get(int(j), 0) < self.explore_tries
-        ]
-
-    def _explore(self, unknown: list[int]):
-        """Probe the unknown columns in rounds (module notes): the first probes each once,
-        back to back; before each later one, ``explore_wait`` actions let the estimate
-        catch up (over the bus it lags the probe), then the columns still zero get twice
-        the step."""
-        tries = {j: self._explored.get(j, 0) for j in unknown}
-        r = min(tries.values())
-        if r > 0 and self._since_probe < self.explore_wait:
-            self._since_probe += 1
-            return self._hold(
-                np.zeros(self.n), "exploring", "waiting for an estimate that has seen the probes"
-            )
-        j = next(j for j in unknown if tries[j] == r)
-        self._explored[j] = r + 1
-        self._since_probe = 0
-        step = self.explore_fraction * 2.0**r
-        u = np.zeros(self.n)
-        if self.bounds is not None and self.x is not None:
-            lo, hi = self.bounds
-            u[j] = inwards(self.x, j, step * (hi[j] - lo[j]), lo, hi)
-        else:
-            u[j] = step
-        if self.x is not None:
-            self.x_good = self.x.copy()  # every feature was measured here
-        self._probe_back = -u
-        why = f"probing {self.task[j]}: its column of Â is unknown (probe {r + 1} of "
-        return self._emit(u, "exploring", why + f"{self.explore_tries})", "explorations")
-
     def _emit(self, u, status: str, reason: str | None, counter: str):
         """Act with u: the status and reason it is reported with, counted in ``counter``."""
         self.status, self.reason = status, reason
@@ -831,25 +740,6 @@ class Servo:
         self.last_u = u
         self._law_from = None
         return u, status
-
-    def _blocked(self) -> np.ndarray:
-        """Per coordinate, the sign of the last law action's u where the interface moved
-        x by less than a tenth of what it did along u as a whole, else 0.  (x is the
-        commanded pose: it moves by u exactly, or by u scaled down to the interface's
-        step bound, direction kept, unless a bound clipped it; a coordinate cut out of
-        the step moves by much less than that scale, and one that x did not move at all
-        is cut wherever u moved it.)"""
-        if self._law_from is None or self.x is None:
-            return np.zeros(self.n, dtype=int)
-        x0, u0 = self._law_from
-        asked = np.abs(u0) > 0
-        if not asked.any():
-            return np.zeros(self.n, dtype=int)
-        # how far along u each coordinate went (1: as asked); the step bound scales all
-        ratio = np.where(asked, (self.x - x0) * np.sign(u0) / np.where(asked, np.abs(u0), 1.0), 0.0)
-        scale = min(1.0, float(ratio[asked].max()))
-        cut = asked & (ratio < 0.1 * scale) if scale >= 0.1 else asked
-        return np.where(cut, np.sign(u0), 0).astype(int)
 
     def _hold(self, u, status, reason):
         return self._emit(u, status, reason, "holds")
@@ -878,10 +768,10 @@ class Servo:
             "u": self.last_u.tolist(),
             "recover_after": self.recover_after,
             "probe_after": self.probe_after,
-            "explored": {self.task[j]: k for j, k in self._explored.items()},
+            "explored": {self.task[j]: k for j, k in self.explorer.explored.items()},
             "unknown_columns": None
-            if self._reported is None
-            else [self.task[j] for j in self._reported],
+            if self.explorer.reported is None
+            else [self.task[j] for j in self.explorer.reported],
             "tour": self.tour(),
             "pose": None if self.x is None else self.x.tolist(),
             "last_good_pose": None if self.x_good is None else self.x_good.tolist(),
@@ -903,40 +793,6 @@ class Servo:
             },
             "counts": dict(self.counts),
         }
-
-
-class BoundProbe:
-    """The probe out of a workspace bound (module notes), for any loop on a position
-    interface that clips at its box (the bench's bare loops use it too).
-
-    Over one stay pinned (it ends when nothing is pinned, or at convergence), count the
-    actions that did not bring the error 1% below its best; at the ``after``-th, one
-    pinned coordinate j steps inwards, u_j = ∓ ``fraction`` (hi_j − lo_j), and the next
-    probe takes the next pinned coordinate, in turn.  ``after`` = 0 never probes."""
-
-    def __init__(self, after: int, fraction: float):
-        self.after, self.fraction = after, fraction
-        self._count = NoProgress(consecutive=False)
-        self._turn = 0  # probes so far: which pinned coordinate is next
-
-    def reset(self) -> None:
-        self._count.reset()
-
-    def step(self, sides, lo, hi, norm: float, done: bool) -> np.ndarray | None:
-        """The probe due now, or None: ``sides`` from :meth:`pinned` for the law's u,
-        ``norm`` the error ‖e‖, ``done`` whether the target is reached."""
-        if not np.any(sides) or done or not self.after:
-            self._count.reset()
-            return None
-        if self._count.step(norm) < self.after:
-            return None
-        pins = np.flatnonzero(sides)
-        j = int(pins[self._turn % pins.size])
-        self._turn += 1
-        u = np.zeros(len(sides))
-        u[j] = -float(sides[j]) * self.fraction * (hi[j] - lo[j])
-        self._count.reset()
-        return u
 
 
 def _within_scale(name: str, y: np.ndarray, fs: FeatureSet) -> np.ndarray:
