@@ -36,12 +36,9 @@ Status, as ``controller/state`` reports it:
   ``stale_periods`` periods of losing the estimator or a sensor, whatever the wall clock
   does (in lockstep a period may take long).
 
-Provenance.  Each feature has one source, the first sensor to send it; another that
-sends the same feature while that one is fresh and alive is not mixed in but reported
-under ``conflicts`` (and takes over once the source goes or goes stale).  A feature
-sample stamped more than one robot state ahead of the newest is refused (``ahead``: a
-``state_seq`` of 10⁹ would be fresh forever).  With ``announced_only`` (the service's
-default) a sensor's features are used only while it holds its liveliness token.
+Each feature has one source, the first sensor to send it, and goes stale by robot
+states and by the wall clock: :class:`~sensorimotor.logic.features.FeatureBook` keeps
+them, and says why.
 - ``exploring``: some columns of Â are unknown, and the law would never move their
   coordinates to learn them: the robot probes each, in turn, and steps back
   (:class:`~sensorimotor.logic.explore.Explorer`), or it tours key poses (below).
@@ -67,7 +64,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -78,6 +74,7 @@ from sensorimotor.control import action, action_in_box
 from sensorimotor.logic.bounds import BoundProbe, blocked, pinned
 from sensorimotor.logic.convergence import Convergence
 from sensorimotor.logic.explore import Explorer
+from sensorimotor.logic.features import FeatureBook, Latest
 from sensorimotor.logic.tour import Tour
 from sensorimotor.logic.tour import check as tour_settings
 from sensorimotor.maths import sat
@@ -93,19 +90,6 @@ GAIN_LIMITS = {"gain": (0.0, 2.0), "damping": (0.0, 1e3), "limit": (1e-6, 1e6)}
 #: of 1e308 raised in sat() outside any error boundary, and, kept in the state file,
 #: stopped the controller at every restart).
 MAX_SCALED = 1e6
-
-
-@dataclass
-class Latest:
-    value: float | None
-    wall: float
-    t: float
-    state_seq: int
-    sensor: str
-    reason: str | None = None
-    sigma: float = 0.0  # the sensor's declared σ of it
-    rate: float = 0.0  # its declared rate, per sim second (0: every robot state)
-    latency: float = 0.0  # its declared latency, s
 
 
 class Servo:
@@ -185,7 +169,6 @@ class Servo:
         self.task = list(cls.task_names)
         self.n = len(self.task)
         self.clock = clock
-        self.latest: dict[str, Latest] = {}
         self.A: np.ndarray | None = None
         self.A_wall: float | None = None
         self.A_method: str | None = None
@@ -211,16 +194,15 @@ class Servo:
             ),
             0,
         )
-        #: every feature any of the scene's sets has: the only names kept
-        self._known_names = frozenset(n for fs in cls.feature_sets for n in fs.names)
-        self.stale_periods = check.count("stale_periods", stale_periods)
-        self.announced_only = bool(announced_only)
-        self.alive: set[str] = set()  # sensors holding a liveliness token
-        # feature → {another sensor that sends it: when it last did}
-        self._rivals: dict[str, dict[str, float]] = {}
-        self.state_seq: int | None = None  # the newest robot state's seq, and its t
-        self.state_t: float | None = None
-        self.period: float | None = None  # the control period, from successive states
+        # the latest of every feature any of the scene's sets has (logic/features.py)
+        self.book = FeatureBook(
+            (n for fs in cls.feature_sets for n in fs.names),
+            stale_after,
+            stale_periods,
+            announced_only,
+            clock,
+            self.counts,
+        )
         self.A_t: float | None = None  # the Jacobian's sim time
         self.recover_after = check.count("recover_after", recover_after)
         self.probe_after = check.count("probe_after", probe_after)
@@ -241,7 +223,6 @@ class Servo:
         self.conditioning: dict[str, Any] | None = None  # of Â at the last action
         self.gain = self.limit = self.damping = None
         self.set_gains(gain=gain, limit=limit, damping=damping)
-        self.stale_after = check.positive("stale_after", stale_after)
         self.convergence = Convergence(converged_fraction, tolerance, stall_after)
         self._targets: dict[tuple[str, ...], np.ndarray] = {}  # y* set per feature set
         self._use(cls.feature_set())
@@ -381,94 +362,22 @@ class Servo:
     # --------------------------------------------------------------- inputs
     def on_features(self, fs: Features) -> None:
         """The latest value of each feature a sensor measured (every name of the scene's
-        feature sets is kept: the Jacobian may later be of another of them; others are
-        counted, not kept), from its one source (module notes).  ValueError for a sample
-        ahead of every robot state."""
-        now = self.clock()
-        if self.announced_only and fs.sensor not in self.alive:
-            self.counts["unannounced"] += 1
-            return
-        if self.state_seq is not None and fs.state_seq > self.state_seq + 1:
-            self.counts["ahead"] += 1
-            raise ValueError(
-                f"state_seq: {fs.state_seq} is ahead of the newest robot state {self.state_seq}"
-            )
-        for k, name in enumerate(fs.names):
-            if name not in self._known_names:
-                # not a feature of any of the scene's sets: never servoed, so not kept
-                # (200 000 new names a message once grew the controller by 450 MB)
-                self.counts["unknown_features"] += 1
-                continue
-            held = self.latest.get(name)
-            if held is not None and held.sensor != fs.sensor and not self._gone(held, now):
-                self._rivals.setdefault(name, {})[fs.sensor] = now
-                self.counts["conflicts"] += 1
-                continue
-            if held is not None and held.sensor != fs.sensor:
-                self._rivals.pop(name, None)  # the source went: this one takes over
-            v = None if fs.y is None else float(fs.y[k])
-            sigma = float(fs.sigma[k]) if k < len(fs.sigma) else 0.0
-            self.latest[name] = Latest(
-                v,
-                now,
-                float(fs.t),
-                int(fs.state_seq),
-                fs.sensor,
-                fs.reason,
-                sigma,
-                float(fs.rate or 0.0),
-                float(fs.latency or 0.0),
-            )
+        feature sets is kept: the Jacobian may later be of another of them), from its
+        one source (:class:`~sensorimotor.logic.features.FeatureBook`).  ValueError for
+        a sample ahead of every robot state."""
+        self.book.take(fs)
 
     def conflicts(self, now: float | None = None) -> dict[str, list[str]]:
-        """Features another sensor also sends, within ``stale_after``: feature → [its
-        source, the others].  Only the source's samples are used."""
-        now = self.clock() if now is None else now
-        out = {}
-        for name, rivals in self._rivals.items():
-            others = sorted(s for s, wall in rivals.items() if now - wall <= self.stale_after)
-            if others and name in self.latest:
-                out[name] = [self.latest[name].sensor, *others]
-        return out
-
-    def _gone(self, lt: Latest, now: float) -> bool:
-        """Whether a feature's source can be replaced: gone (liveliness), or stale."""
-        return (
-            lt.reason == "sensor gone"
-            or (self.announced_only and lt.sensor not in self.alive)
-            or self._stale(lt, now)
-        )
-
-    def _stale(self, lt: Latest, now: float) -> bool:
-        if now - lt.wall > self.stale_after:
-            return True
-        return (
-            self.stale_periods > 0
-            and self.state_seq is not None
-            and self.state_seq - lt.state_seq >= self.stale_bound(lt)
-        )
+        """Features another sensor also sends: feature → [its source, the others]."""
+        return self.book.conflicts(now)
 
     def stale_bound(self, lt: Latest) -> int:
-        """Robot states after the one measured at which a feature is stale: its
-        sensor's own ``stale_periods`` periods, plus its declared latency, in control
-        periods (a sensor at every state: ``stale_periods``).  A 10 Hz sensor at a 20 Hz
-        control rate lags 1 to 2 states between its samples: three states flapped it."""
-        if self.period is None or self.period <= 0:
-            return self.stale_periods
-        own = 1 if lt.rate <= 0 else max(1, round(1.0 / (lt.rate * self.period)))
-        late = math.ceil(lt.latency / self.period - 1e-9) if lt.latency > 0 else 0
-        return self.stale_periods * own + late
-
-    def _jacobian_stale(self, now: float) -> bool:
-        if now - self.A_wall > self.stale_after:
-            return True
-        if not self.stale_periods or self.state_t is None or self.A_t is None or not self.period:
-            return False
-        return self.state_t - self.A_t > (self.stale_periods - 0.5) * self.period
+        """Robot states after the one measured at which a feature is stale."""
+        return self.book.stale_bound(lt)
 
     def on_sensor_alive(self, sensor: str) -> None:
         """Liveliness: ``sensor`` holds its token (``announced_only`` uses its features)."""
-        self.alive.add(sensor)
+        self.book.sensor_alive(sensor)
 
     def on_estimator_gone(self) -> None:
         """Liveliness: the estimator went; its Jacobian is stale at once."""
@@ -476,10 +385,14 @@ class Servo:
 
     def on_sensor_gone(self, sensor: str) -> None:
         """Liveliness: a sensor's features are lost at once (not after a timeout)."""
-        self.alive.discard(sensor)
-        for name, lt in list(self.latest.items()):
-            if lt.sensor == sensor:
-                self.latest[name] = Latest(None, lt.wall, lt.t, lt.state_seq, sensor, "sensor gone")
+        self.book.sensor_gone(sensor)
+
+    # (the book's state, as the report, the service and the tests read it)
+    latest = property(lambda self: self.book.latest)
+    alive = property(lambda self: self.book.alive)
+    state_seq = property(lambda self: self.book.state_seq)
+    stale_after = property(lambda self: self.book.stale_after)
+    stale_periods = property(lambda self: self.book.stale_periods)
 
     def on_jacobian(self, features, names, A, method=None, unknown=None, t=None) -> None:
         """The estimator's Â (rows ``features`` × columns ``names``), and the columns it
@@ -519,13 +432,7 @@ class Servo:
         ``seq`` and sim time ``t`` date the inputs (module notes)."""
         x = check.vector("x", x, self.n).copy()
         if seq is not None:
-            seq, t = int(seq), None if t is None else float(t)
-            if self.state_seq is not None and seq < self.state_seq:
-                self.sim_restarted()
-            elif self.state_seq is not None and seq > self.state_seq and t is not None:
-                if self.state_t is not None and t > self.state_t:
-                    self.period = (t - self.state_t) / (seq - self.state_seq)
-            self.state_seq, self.state_t = seq, t
+            self.book.on_state(seq, t)  # (a seq gone back: the sim restarted)
         bounds = None
         if (x_min is None) != (x_max is None):
             raise ValueError("x_min, x_max: expected both or neither")
@@ -539,23 +446,15 @@ class Servo:
     def sim_restarted(self) -> None:
         """The sim restarted (its seq went back, or another took over): what was
         measured is of before, and the period is measured again."""
-        self.latest.clear()
-        self._rivals.clear()
-        self.period = None
-        self.state_seq = self.state_t = None
+        self.book.restarted()
 
     def features_seen_since(self, state_seq: int) -> bool:
         """Whether every feature has been measured at or after robot state ``state_seq``."""
-        return all(
-            name in self.latest and self.latest[name].state_seq >= state_seq
-            for name in self.features
-        )
+        return self.book.seen_since(self.features, state_seq)
 
     # --------------------------------------------------------------- output
     def y(self) -> np.ndarray | None:
-        if any(n not in self.latest or self.latest[n].value is None for n in self.features):
-            return None
-        return np.array([self.latest[n].value for n in self.features])
+        return self.book.values(self.features)
 
     def error_norm(self) -> float | None:
         y = self.y()
@@ -568,7 +467,9 @@ class Servo:
         self.at_bounds = {}
         missing = [n for n in self.features if n not in self.latest]
         lost = [n for n in self.features if n in self.latest and self.latest[n].value is None]
-        old = [n for n in self.features if n in self.latest and self._stale(self.latest[n], now)]
+        old = [
+            n for n in self.features if n in self.latest and self.book.stale(self.latest[n], now)
+        ]
         if missing:
             return self._hold(u, "holding", f"no measurement yet of {', '.join(missing)}")
         if old:
@@ -581,7 +482,7 @@ class Servo:
         self._lost_for = 0
         if self.A is None:
             return self._hold(u, "holding", "no Jacobian yet")
-        if self._jacobian_stale(now):
+        if self.book.jacobian_stale(self.A_wall, self.A_t, now):
             return self._hold(u, "stale", "Jacobian stale (or the estimator gone)")
         y = self.y()
         e = y - self.target
@@ -716,7 +617,7 @@ class Servo:
 
     def _sigma(self) -> np.ndarray:
         """The declared σ of each feature servoed (KeyError: one not measured yet)."""
-        return np.array([self.latest[n].sigma for n in self.features])
+        return self.book.sigma(self.features)
 
     def _tolerance_report(self) -> list[float] | None:
         try:
