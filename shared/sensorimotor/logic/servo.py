@@ -461,10 +461,33 @@ class Servo:
         return None if y is None else float(np.linalg.norm(y - self.target))
 
     def action(self) -> tuple[np.ndarray, str]:
-        """The motor command now, and the status (see the module notes)."""
-        now = self.clock()
-        u = np.zeros(self.n)
+        """The motor command now, and the status (see the module notes): a hold, a tour's
+        step or a recovery when the inputs call for one (:meth:`_gate`), else a probe of
+        an unknown column (:meth:`_explore`), else the law (:meth:`_law`)."""
         self.at_bounds = {}
+        early = self._gate(self.clock())
+        if early is not None:
+            return early
+        e = self.y() - self.target
+        with np.errstate(over="ignore", invalid="ignore"):
+            far = ~(np.abs(e / self.scale) <= MAX_SCALED)
+        if far.any():
+            # a measurement beyond any sense (1.7e308 once overflowed the law and stopped
+            # the controller): hold, and say which
+            self.counts["errors"] += 1
+            names = ", ".join(n for n, f in zip(self.features, far, strict=True) if f)
+            return self._hold(
+                np.zeros(self.n),
+                "holding",
+                f"y − y* beyond {MAX_SCALED:g} × the feature's scale: {names}",
+            )
+        self.convergence.begin(e)
+        return self._explore() or self._law(e)
+
+    def _gate(self, now: float):
+        """What the inputs call for before any law: a hold (features or Â missing or
+        stale), a tour's step, or the loss of a feature (:meth:`_lost`); None: none."""
+        u = np.zeros(self.n)
         missing = [n for n in self.features if n not in self.latest]
         lost = [n for n in self.features if n in self.latest and self.latest[n].value is None]
         old = [
@@ -484,19 +507,11 @@ class Servo:
             return self._hold(u, "holding", "no Jacobian yet")
         if self.book.jacobian_stale(self.A_wall, self.A_t, now):
             return self._hold(u, "stale", "Jacobian stale (or the estimator gone)")
-        y = self.y()
-        e = y - self.target
-        with np.errstate(over="ignore", invalid="ignore"):
-            far = ~(np.abs(e / self.scale) <= MAX_SCALED)
-        if far.any():
-            # a measurement beyond any sense (1.7e308 once overflowed the law and stopped
-            # the controller): hold, and say which
-            self.counts["errors"] += 1
-            names = ", ".join(n for n, f in zip(self.features, far, strict=True) if f)
-            return self._hold(
-                u, "holding", f"y − y* beyond {MAX_SCALED:g} × the feature's scale: {names}"
-            )
-        self.convergence.begin(e)
+        return None
+
+    def _explore(self):
+        """The return from the last probe, or the next probe of an unknown column
+        (:class:`~sensorimotor.logic.explore.Explorer`); None: nothing to explore."""
         ex = self.explorer
         if ex.back is not None:
             # back from the last probe: the robot explores where it stands, and a probe
@@ -509,6 +524,11 @@ class Servo:
             if self.x is not None:
                 self.x_good = self.x.copy()  # every feature was measured here
             return self._emit(u, "exploring", why, "explorations")
+        return None
+
+    def _law(self, e: np.ndarray):
+        """u = −λ Â⁺ ē, held at the bounds it would push beyond (or a probe out of
+        them, :mod:`~sensorimotor.logic.bounds`), and its status and reasons."""
         # ē = sat(e / s, limit) · s: the saturation in scaled units, direction kept
         e_bar = sat(e / self.scale, self.limit) * self.scale
         # No action longer than the box in any coordinate, its direction kept: near a
@@ -544,9 +564,6 @@ class Servo:
             self.at_bounds = {
                 self.task[j]: "upper" if sides[j] > 0 else "lower" for j in np.flatnonzero(sides)
             }
-        kept = set() if held is None else {self.task[j] for j in np.flatnonzero(held)}
-        at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k in kept)
-        clipped = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k not in kept)
         norm = float(np.linalg.norm(e))
         # converged relatively or within the sensors' noise, with hysteresis
         done = self.convergence.judge(e, self._sigma(), self.status == "converged")
@@ -566,8 +583,21 @@ class Servo:
             why = f"pinned at a workspace bound: probing inwards on {name} ({where})"
             return self._emit(probe, "converging", why, "probes")
         self.status = "converged" if done else "converging"
+        kept = set() if held is None else {self.task[j] for j in np.flatnonzero(held)}
+        self.reason = self._reasons(act, kept, self.convergence.stalled(norm, done))
+        self.counts["commands"] += 1
+        self.last_u = u
+        self._law_from = None if self.x is None else (self.x.copy(), u.copy())
+        if self.x is not None:
+            self.x_good = self.x.copy()  # every feature was measured here
+        return u, self.status
+
+    def _reasons(self, act, kept: set[str], stalled: int) -> str | None:
+        """What the law's action is reported with: no progress, a near-singular Â, and
+        the bounds it is held at (``kept``) or clipped by."""
+        at = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k in kept)
+        clipped = ", ".join(f"{k} ({v})" for k, v in self.at_bounds.items() if k not in kept)
         reasons = []
-        stalled = self.convergence.stalled(norm, done)
         if stalled:
             reasons.append(f"no progress for {stalled} actions")
         if act.near_singular:
@@ -582,13 +612,7 @@ class Servo:
             )
         if clipped:
             reasons.append(f"at a workspace bound that u pushes beyond (clipped): {clipped}")
-        self.reason = "; ".join(reasons) or None
-        self.counts["commands"] += 1
-        self.last_u = u
-        self._law_from = None if self.x is None else (self.x.copy(), u.copy())
-        if self.x is not None:
-            self.x_good = self.x.copy()  # every feature was measured here
-        return u, self.status
+        return "; ".join(reasons) or None
 
     def _lost(self, lost: list[str], why: str):
         """Hold while a feature is lost; after ``recover_after`` states, go back."""
