@@ -1,5 +1,5 @@
 """Pinned at the workspace's bounds, and the probe out (sensorimotor.logic.bounds), on
-their own.  (The servo's use of them: test_fusion's bound tests, and test_recovery's
+their own.  (The servo's use of them: test_servo's bound tests, and test_recovery's
 corner on the bus.)"""
 
 from __future__ import annotations

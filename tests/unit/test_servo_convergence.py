@@ -1,6 +1,6 @@
 """The controller's convergence judge (sensorimotor.logic.convergence), on its own: the
 relative and the absolute test, their hysteresis, e₀, the no-progress count, and its
-refusals.  (The servo's use of it: test_fusion's convergence tests.)"""
+refusals.  (The servo's use of it: test_servo's convergence tests.)"""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The exploration of Â's unknown columns (sensorimotor.logic.explore), on its own:
 which columns, the probes and their returns, the rounds, and its refusals.  (The servo's
-use of it: test_fusion's exploration tests.)"""
+use of it: test_servo's exploration tests.)"""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The controller's feature book (sensorimotor.logic.features), on its own: one source a
 feature, freshness by robot states and by the wall clock, and what it refuses.  (The
-servo's use of it: test_fusion's freshness and provenance tests.)"""
+servo's use of it: test_servo's freshness and provenance tests.)"""
 
 from __future__ import annotations
 

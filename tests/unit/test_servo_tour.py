@@ -1,6 +1,6 @@
 """The controller's tour of key poses (sensorimotor.logic.tour), on its own: its plan,
 its moves through an ideal or a limited position interface, and its refusals.  (The
-servo's use of it: test_fusion's tour test.)"""
+servo's use of it: test_servo's tour test.)"""
 
 from __future__ import annotations
 
