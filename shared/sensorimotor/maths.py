@@ -6,10 +6,10 @@ layer agrees with the simulator to the last bit.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from sensorimotor import _validate as check
+from sensorimotor._lazy import mujoco
 
 
 def sat(v, limit: float | None) -> np.ndarray:

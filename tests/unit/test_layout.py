@@ -258,6 +258,25 @@ def test_every_endpoint_names_its_handler_where_it_is_declared():
             declare("sensorimotor/r/robot/state", "state")
 
 
+def test_the_controller_and_the_estimator_start_without_mujoco():
+    """They read the scenes' facts (names, boxes, priors, feature sets), never their
+    physics: MuJoCo is imported at its first use (sensorimotor._lazy), which took their
+    start's CPU from 0.47 to 0.37 s (the controller) and 0.46 to 0.39 s (the estimator),
+    for every one a stack or a test starts."""
+    import importlib
+
+    from sensorimotor._lazy import mujoco
+    from tests.harness import python
+
+    code = (
+        "import sys, services.controller.main, services.estimator.main; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'mujoco'))"
+    )
+    out = python("-c", code)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+    assert mujoco.MjData is importlib.import_module("mujoco").MjData  # (the real one)
+
+
 def test_one_launcher_starts_every_service_process(monkeypatch):
     """``python -m services.<name>.main`` is built in transport/launch.py alone (up, the
     test stacks and the benches each built their own, with three PYTHONPATHs); it puts

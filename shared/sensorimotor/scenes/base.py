@@ -40,11 +40,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-import mujoco
 import numpy as np
 
 from sensorimotor import _validate as check
 from sensorimotor import defaults
+from sensorimotor._lazy import mujoco
 from sensorimotor.maths import sat
 
 
@@ -543,14 +543,11 @@ class Scene:
             a[np.abs(a) < self.FLUSH_BELOW] = 0.0
         return True
 
-    _BAD_STATE = (
-        mujoco.mjtWarning.mjWARN_BADQPOS,
-        mujoco.mjtWarning.mjWARN_BADQVEL,
-        mujoco.mjtWarning.mjWARN_BADQACC,
-    )
-
     def _bad_state_warnings(self) -> tuple[int, ...]:
-        return tuple(int(self.data.warning[w].number) for w in self._BAD_STATE)
+        """MuJoCo's counts of a bad qpos, qvel and qacc so far."""
+        w = mujoco.mjtWarning  # (looked up here: the module is imported at its first use)
+        bad = (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC)
+        return tuple(int(self.data.warning[k].number) for k in bad)
 
     def perturb(
         self, body: str, force=(0.0, 0.0, 0.0), torque=(0.0, 0.0, 0.0), duration: float = 0.1

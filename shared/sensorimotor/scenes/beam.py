@@ -12,10 +12,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import ClassVar
 
-import mujoco
 import numpy as np
 
 from sensorimotor import defaults
+from sensorimotor._lazy import mujoco
 from sensorimotor.perception import depth as depthcam
 from sensorimotor.perception.shape import curvature_and_angle, fit_backbone
 from sensorimotor.scenes.base import EstimatorPriors, FeatureSet, Scene, SensorSetup

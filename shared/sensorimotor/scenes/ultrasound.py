@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import ClassVar
 
-import mujoco
 import numpy as np
 
+from sensorimotor._lazy import mujoco
 from sensorimotor.estimation.parametric import AffineRegressor
 from sensorimotor.maths import rotvec
 from sensorimotor.perception import depth as depthcam
