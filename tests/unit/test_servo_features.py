@@ -11,15 +11,9 @@ import pytest
 
 from sensorimotor.logic.features import FeatureBook
 from sensorimotor.messages import Features
+from tests.unit.test_fusion import Clock
 
 NAMES = ("kappa", "theta")
-
-
-class Clock:
-    now = 0.0
-
-    def __call__(self):
-        return self.now
 
 
 def sample(sensor, seq, y, names=NAMES, rate=None, latency=None, reason=None):

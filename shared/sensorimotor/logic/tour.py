@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from sensorimotor.logic.convergence import NoProgress
+
 #: Actions without progress towards a waypoint before it is skipped.
 PATIENCE = 20
 #: Bounds of a tour's settings: key poses, and the probe and step as box fractions.
@@ -102,7 +104,8 @@ class Tour:
         self.poses, self.step, self.settle = poses, float(step), settle
         self.index = 0
         self.skipped = 0  # waypoints given up (unreachable)
-        self._best, self._stalled, self._resting = np.inf, 0, 0
+        self._stall = NoProgress(consecutive=True)  # towards the current waypoint
+        self._resting = 0
 
     def where(self) -> dict[str, Any]:
         """Where it stands: the key pose, the waypoint, and what the robot is doing."""
@@ -136,11 +139,7 @@ class Tour:
                     self._resting = self.settle - 1
                     return settling
                 continue
-            if gap < 0.99 * self._best:
-                self._best, self._stalled = gap, 0
-            else:
-                self._stalled += 1
-            if self._stalled < PATIENCE:
+            if self._stall.step(gap) < PATIENCE:
                 break
             self.skipped += 1  # unreachable (a joint limit short of the box)
             self._advance()
@@ -156,4 +155,4 @@ class Tour:
 
     def _advance(self) -> None:
         self.index += 1
-        self._best, self._stalled = np.inf, 0
+        self._stall.reset()
