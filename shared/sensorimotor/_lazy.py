@@ -1,7 +1,7 @@
 """MuJoCo, imported at its first use: the controller and the estimator read the scenes'
 facts (class attributes: names, boxes, priors, feature sets) and never step one, and
-``import mujoco`` was a third of their start (0.13 of 0.45 CPU s, for every service
-process a stack or a test starts).  Each attribute, once looked up, is kept on the
+``import mujoco`` was a fifth of their start (about 0.1 of 0.47 CPU s, for every
+service process a stack or a test starts).  Each attribute, once looked up, is kept on the
 proxy, so a hot loop pays the lookup once.
 
     from sensorimotor._lazy import mujoco      # instead of: import mujoco
