@@ -34,7 +34,7 @@ from sensorimotor import config, defaults, keys, scenes
 from sensorimotor.config import BusSettings
 from sensorimotor.estimation import load_state, save_state
 from sensorimotor.keys import Keys
-from sensorimotor.logic.fusion import METHODS, Fusion
+from sensorimotor.logic.fusion import METHODS, Fusion, Pairing
 from sensorimotor.logic.ingest import Ingest
 from sensorimotor.logic.roster import sensors_argument, stack_sensors
 from sensorimotor.logic.simlock import ForeignSim
@@ -119,11 +119,12 @@ class EstimatorSettings:
     method: str = _D["method"]
     method_params: dict[str, Any] = dataclasses.field(default_factory=dict)
     A0: list[list[float]] | None = None
-    stale_after: float = _D["stale_after"]
-    pair_timeout: float = _D["pair_timeout"]
-    seq_window: int = _D["seq_window"]
-    announced_only: bool = _D["announced_only"]
-    history: int = _D["history"]
+    # (the pairing's: logic.fusion.Pairing holds their defaults and checks)
+    stale_after: float = Pairing.stale_after
+    pair_timeout: float = Pairing.pair_timeout
+    seq_window: int = Pairing.seq_window
+    announced_only: bool = Pairing.announced_only
+    history: int = Pairing.history
     heartbeat: float = _D["heartbeat"]
     snapshot: str = ""
     snapshot_every: float = _D["snapshot_every"]
@@ -152,11 +153,7 @@ class EstimatorService:
             settings.method,
             settings.method_params,
             settings.A0,
-            stale_after=settings.stale_after,
-            pair_timeout=settings.pair_timeout,
-            history=settings.history,
-            seq_window=settings.seq_window,
-            announced_only=settings.announced_only,
+            Pairing.of(settings),
         )
         self.ingest = Ingest(
             self.fusion,
@@ -342,11 +339,7 @@ class EstimatorService:
                 "params": dict(f.params),
                 "A0": s.A0,
                 "motion": s.motion,
-                "stale_after": f.stale_after,
-                "pair_timeout": f.pair_timeout,
-                "history": f.history,
-                "seq_window": f.seq_window,
-                "announced_only": f.announced_only,
+                **dataclasses.asdict(f.pairing),
                 "sensors": self.ingest.roster.members,
             },
             "roster": self.ingest.roster.report(),

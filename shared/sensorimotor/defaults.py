@@ -1,7 +1,10 @@
 """The one table of defaults: the library classes and the services' settings both read it,
 so the in-process loop, the benchmarks and the stack run the same controller and estimator.
 
-Namespaced by what they configure.  A scene's own facts (its A0, priors, target, error
+Namespaced by what they configure.  The estimator's pairing (``stale_after`` to
+``announced_only``) is not here: it is a frozen section of its own,
+:class:`~sensorimotor.logic.fusion.Pairing`, with its defaults and checks, which the
+service's settings of those names default to and a recording's settings rebuild.  A scene's own facts (its A0, priors, target, error
 scale) are not here: they live with the scene (:mod:`sensorimotor.scenes`).
 
 Conventions, one each:
@@ -55,13 +58,7 @@ CONTROLLER = {
 #: The estimator: :class:`~sensorimotor.logic.fusion.Fusion` and the estimator service.
 ESTIMATOR = {
     "method": "kalman",
-    "stale_after": 1.0,  # s without features after which a sensor is stale (replaceable)
-    "pair_timeout": 2.0,  # s a features message waits for its robot state
-    "history": 4096,  # robot states kept for pairing
-    "seq_window": 10,  # a sample's state_seq may lag the newest state by this many, lead by 1
-    # a sensor's features count only once it holds its liveliness token and has answered
-    # its info (in process, with no bus, a Fusion is built with False: sending is alive)
-    "announced_only": True,
+    # (the pairing's settings, stale_after to announced_only: logic.fusion.Pairing)
     "heartbeat": 0.2,  # s between Jacobian publications while nothing updates (and no state)
     "snapshot_every": 5.0,  # s between snapshots
 }

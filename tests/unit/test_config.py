@@ -162,6 +162,13 @@ def test_the_library_and_the_services_share_one_table_of_defaults():
         # every one is a setting of the service (history once was not: neither a file
         # nor the environment could set it)
         assert key in fields and getattr(Estimator(), key) == value, key
+    # the pairing's defaults live in Pairing alone, and every one is a service setting
+    from sensorimotor.logic.fusion import Pairing
+
+    for f in dataclasses.fields(Pairing):
+        assert f.name not in defaults.ESTIMATOR, f.name
+        assert f.name in fields and getattr(Estimator(), f.name) == f.default, f.name
+    assert Pairing.of(Estimator()) == Pairing()
 
 
 def test_the_estimators_history_is_a_setting_that_reaches_its_fusion(monkeypatch):

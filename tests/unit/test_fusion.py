@@ -4,12 +4,13 @@ switches.  (The controller's: test_servo.)"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from sensorimotor.logic.fusion import METHODS, Fusion
+from sensorimotor.logic.fusion import METHODS, Fusion, Pairing
 from sensorimotor.messages import Features, reply_payload
 from sensorimotor.scenes import BeamScene
 from sensorimotor.sensors import SensorSpec
@@ -18,7 +19,8 @@ from sensorimotor.sensors import SensorSpec
 def in_process(*args, **kw) -> Fusion:
     """A Fusion as the in-process loop builds one: with no bus there is no liveliness
     and no info, and a sensor that sends is a sensor (announced_only=False)."""
-    return Fusion(*args, **{"announced_only": False, **kw})
+    pairing = {k: kw.pop(k) for k in list(kw) if k in Pairing.__dataclass_fields__}
+    return Fusion(*args, pairing=Pairing(**{"announced_only": False, **pairing}), **kw)
 
 
 #: A linear "beam": y = A x (m = 2, n = 4), of the size of the real one's Jacobian.
@@ -133,7 +135,7 @@ def test_a_sample_is_taken_only_within_the_window_of_the_newest_state():
 
 
 def test_announced_only_uses_a_sensor_once_it_is_alive_and_has_answered_its_info():
-    f = Fusion("beam", "broyden", announced_only=True, clock=Clock())
+    f = Fusion("beam", "broyden", clock=Clock())  # (announced_only: the default)
     f.on_state(0.0, 1, np.zeros(4))
     msg = sample("camera", 1, ["kappa", "theta"], [0, 0], [0.1, 0.1])
     assert f.on_features(msg)["status"] == "unannounced"  # neither
@@ -452,3 +454,25 @@ def test_a_switch_hands_over_what_was_learned_and_a_bad_snapshot_changes_nothing
         f.restore(snap)
     assert f.method == "kalman"
     np.testing.assert_array_equal(f.jacobian(), before)
+
+
+def test_the_pairing_is_one_frozen_section_rebuilt_from_a_recordings_settings():
+    """Its defaults and checks live in Pairing alone; a recording's settings reply (with
+    the method's own fields beside) rebuilds it, the defaults filling what an older one
+    lacks, and a hostile value is refused by name."""
+    recorded = {"method": "kalman", "params": {}, "stale_after": 0.5, "history": 64}
+    p = Pairing.of(recorded)
+    assert (p.stale_after, p.history) == (0.5, 64)
+    assert (p.pair_timeout, p.seq_window, p.announced_only) == (2.0, 10, True)
+    assert Fusion("planar", "kalman", pairing=p).history == 64
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.history = 1  # type: ignore[misc]
+    for bad, error in (
+        ({"history": 0}, "history: expected a count >= 1"),
+        ({"history": "4096"}, "history: expected an integer >= 0, got '4096'"),
+        ({"seq_window": -1}, "seq_window: expected an integer >= 0"),
+        ({"pair_timeout": 0.0}, "pair_timeout: expected a number > 0"),
+        ({"announced_only": "yes"}, "announced_only: expected true or false"),
+    ):
+        with pytest.raises(ValueError, match=error):
+            Pairing.of({**recorded, **bad})

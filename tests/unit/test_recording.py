@@ -294,7 +294,7 @@ def _by_hand(c, method="kalman"):
     """The recording's inputs into a Fusion through Ingest, by hand: its (updates, t) →
     Â after each input, as the live service would have published them."""
     now = [0.0]
-    f = Fusion("planar", method, announced_only=True, clock=lambda: now[0])
+    f = Fusion("planar", method, clock=lambda: now[0])  # (announced_only: the default)
     ing = Ingest(f, Keys("r"))
     published = {}  # (updates, t) → (state seq, Â, the state seq of update's sample)
     for r in c.records:

@@ -38,6 +38,7 @@ inflated so the new mapping is learned fast.  Sustained high NIS does the same f
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from sensorimotor import _validate as check
 from sensorimotor import defaults, estimation
 from sensorimotor.estimation import Estimator
 from sensorimotor.maths import propagated_sd
@@ -130,6 +132,54 @@ class SensorTrack:
         }
 
 
+@dataclass(frozen=True)
+class Pairing:
+    """How the estimator pairs features with robot states, and whose it takes: its
+    defaults and their checks, in one place (the estimator service's settings of these
+    names default to these, and a recording's settings reply rebuilds one with
+    :meth:`of`).  ValueError naming the first that is out of range.
+
+    Attributes
+    ----------
+    stale_after : float
+        Wall seconds without features after which a sensor is stale (replaceable).
+    pair_timeout : float
+        Wall seconds a message waits for its robot state.
+    history : int
+        Robot states kept for pairing.
+    seq_window : int
+        How many states a sample's ``state_seq`` may lag the newest (module notes); it
+        may lead by one.
+    announced_only : bool
+        Use a sensor's features only once it is alive (liveliness) and its info has
+        been answered, as the service does (the default); False in process, where the
+        caller vouches for its sensors.
+    """
+
+    stale_after: float = 1.0
+    pair_timeout: float = 2.0
+    history: int = 4096
+    seq_window: int = 10
+    announced_only: bool = True
+
+    def __post_init__(self):
+        for name in ("stale_after", "pair_timeout"):
+            object.__setattr__(self, name, check.positive(name, getattr(self, name)))
+        for name in ("history", "seq_window"):
+            object.__setattr__(self, name, check.count(name, getattr(self, name)))
+        if self.history < 1:
+            raise ValueError(f"history: expected a count >= 1, got {self.history!r}")
+        if not isinstance(self.announced_only, bool):
+            raise ValueError(f"announced_only: expected true or false, got {self.announced_only!r}")
+
+    @classmethod
+    def of(cls, source) -> Pairing:
+        """From any settings object, or map, with these names: each one it has, the
+        others their defaults (a recording made before one existed replays with it)."""
+        get = source.get if isinstance(source, dict) else lambda k, d: getattr(source, k, d)
+        return cls(**{f.name: get(f.name, f.default) for f in dataclasses.fields(cls)})
+
+
 class Fusion:
     """Sensor features + robot states → one online Jacobian estimate.
 
@@ -145,18 +195,9 @@ class Fusion:
         The method's own parameters.
     A0 : array_like, optional
         Initial Jacobian (default: the scene's crude guess).
-    stale_after : float
-        Wall seconds without features after which a sensor is stale.
-    pair_timeout : float
-        Wall seconds a message waits for its robot state.
-    history : int
-        Robot states kept for pairing.
-    seq_window : int
-        How many states a sample's ``state_seq`` may lag the newest (module notes).
-    announced_only : bool
-        Use a sensor's features only once it is alive (liveliness) and its info has
-        been answered, as the service does (the default); False in process, where the
-        caller vouches for its sensors.
+    pairing : Pairing, optional
+        How features pair with robot states, and whose are taken (default:
+        :class:`Pairing`'s defaults).
     """
 
     def __init__(
@@ -165,29 +206,23 @@ class Fusion:
         method: str = defaults.ESTIMATOR["method"],
         params: dict[str, Any] | None = None,
         A0=None,
-        stale_after: float = defaults.ESTIMATOR["stale_after"],
-        pair_timeout: float = defaults.ESTIMATOR["pair_timeout"],
-        history: int = defaults.ESTIMATOR["history"],
-        seq_window: int = defaults.ESTIMATOR["seq_window"],
-        announced_only: bool = defaults.ESTIMATOR["announced_only"],
+        pairing: Pairing | None = None,
         clock=time.monotonic,
     ):
+        self.pairing = p = Pairing() if pairing is None else pairing
         self.scene = scene_class(scene)
         self.scene_name = self.scene.name
         self.task = list(self.scene.task_names)
         self.n = len(self.task)
-        self.stale_after, self.pair_timeout = float(stale_after), float(pair_timeout)
+        self.stale_after, self.pair_timeout = p.stale_after, p.pair_timeout
         self.clock = clock
         self.x: np.ndarray | None = None
         self.t: float | None = None
         self.method = method
         self.params = dict(params or {})
         self.states: OrderedDict[int, tuple[float, np.ndarray]] = OrderedDict()
-        self.history = int(history)
-        self.seq_window = int(seq_window)
-        if self.seq_window < 0:
-            raise ValueError(f"seq_window: expected a count >= 0, got {seq_window!r}")
-        self.announced_only = bool(announced_only)
+        self.history, self.seq_window = p.history, p.seq_window
+        self.announced_only = p.announced_only
         self.sensors: dict[str, SensorTrack] = {}
         self.events: deque[dict[str, Any]] = deque(maxlen=200)
         self.waiting: deque[tuple[float, Features]] = deque()

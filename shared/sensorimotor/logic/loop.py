@@ -16,7 +16,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sensorimotor.logic.fusion import Fusion
+from sensorimotor.logic.fusion import Fusion, Pairing
 from sensorimotor.logic.servo import Servo
 from sensorimotor.messages import decode, encode
 from sensorimotor.scenes import make_scene
@@ -73,7 +73,7 @@ class Loop:
         self.oracle = method == "oracle"
         # (in process: no liveliness and no info; a sensor that sends is a sensor)
         self.fusion = Fusion(
-            scene, "broyden" if self.oracle else method, params, A0, announced_only=False
+            scene, "broyden" if self.oracle else method, params, A0, Pairing(announced_only=False)
         )
         for i, s in enumerate(sensors):
             kind, spec, options = (s, SensorSpec(seed=i), {}) if isinstance(s, str) else s

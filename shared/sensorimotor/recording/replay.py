@@ -30,9 +30,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from sensorimotor import arrays, defaults, estimation
+from sensorimotor import arrays, estimation
 from sensorimotor.keys import Keys
-from sensorimotor.logic.fusion import Fusion
+from sensorimotor.logic.fusion import Fusion, Pairing
 from sensorimotor.logic.ingest import Ingest
 from sensorimotor.messages import INPUT_ERRORS, decode, decode_any
 from sensorimotor.recording import mcapfile
@@ -170,11 +170,7 @@ def _fusion(live: Live, method: str, params: dict[str, Any] | None, clock) -> Fu
         method,
         dict(s.get("params") or {}) if same and params is None else (params or {}),
         s.get("A0"),
-        stale_after=s.get("stale_after", defaults.ESTIMATOR["stale_after"]),
-        pair_timeout=s.get("pair_timeout", defaults.ESTIMATOR["pair_timeout"]),
-        history=s.get("history", defaults.ESTIMATOR["history"]),
-        seq_window=s.get("seq_window", defaults.ESTIMATOR["seq_window"]),
-        announced_only=bool(s.get("announced_only", defaults.ESTIMATOR["announced_only"])),
+        Pairing.of(s),  # (what the recording says, the defaults for what it does not)
         clock=clock,
     )
 
