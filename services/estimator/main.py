@@ -60,10 +60,6 @@ _D = defaults.ESTIMATOR
 
 #: The settings' ranges (seconds, and robot states for seq_window).
 BOUNDS = {
-    "stale_after": (1e-2, 60.0),
-    "pair_timeout": (1e-2, 60.0),
-    "seq_window": (1, 1000),
-    "history": (16, 1_000_000),
     "heartbeat": (1e-2, 60.0),
     "snapshot_every": (0.1, 3600.0),
 }
@@ -132,6 +128,7 @@ class EstimatorSettings:
     sensors: list[str] | None = None
 
     def __post_init__(self):
+        Pairing.of(self)  # (the pairing's settings: their checks are Pairing's)
         config.check_bounds(self, BOUNDS)
         if self.motion not in ("command", "measured"):
             raise ValueError(f"motion: expected command or measured, got {self.motion!r}")

@@ -1,11 +1,12 @@
-"""The one table of defaults: the library classes and the services' settings both read it,
+"""The table of defaults: the library classes and the services' settings both read it,
 so the in-process loop, the benchmarks and the stack run the same controller and estimator.
 
 Namespaced by what they configure.  The estimator's pairing (``stale_after`` to
 ``announced_only``) is not here: it is a frozen section of its own,
 :class:`~sensorimotor.logic.fusion.Pairing`, with its defaults and checks, which the
-service's settings of those names default to and a recording's settings rebuild.  A scene's own facts (its A0, priors, target, error
-scale) are not here: they live with the scene (:mod:`sensorimotor.scenes`).
+service's settings of those names default to and a recording's settings rebuild.  A
+scene's own facts (its A0, priors, target, error scale) are not here either: they live
+with the scene (:mod:`sensorimotor.scenes`).
 
 Conventions, one each:
 

@@ -468,7 +468,7 @@ def test_the_pairing_is_one_frozen_section_rebuilt_from_a_recordings_settings():
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.history = 1  # type: ignore[misc]
     for bad, error in (
-        ({"history": 0}, "history: expected a count >= 1"),
+        ({"history": 0}, "history: expected 16 to 1e"),
         ({"history": "4096"}, "history: expected an integer >= 0, got '4096'"),
         ({"seq_window": -1}, "seq_window: expected an integer >= 0"),
         ({"pair_timeout": 0.0}, "pair_timeout: expected a number > 0"),

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from sensorimotor import _validate as check
-from sensorimotor import defaults, estimation
+from sensorimotor import config, defaults, estimation
 from sensorimotor.estimation import Estimator
 from sensorimotor.maths import propagated_sd
 from sensorimotor.messages import MAX_NAME, MAX_NAMES, MAX_TEXT, Features
@@ -132,6 +132,15 @@ class SensorTrack:
         }
 
 
+#: The pairing's ranges (seconds and counts), beyond its types.
+PAIRING_BOUNDS = {
+    "stale_after": (1e-2, 60.0),
+    "pair_timeout": (1e-2, 60.0),
+    "seq_window": (1, 1000),
+    "history": (16, 1_000_000),
+}
+
+
 @dataclass(frozen=True)
 class Pairing:
     """How the estimator pairs features with robot states, and whose it takes: its
@@ -167,8 +176,7 @@ class Pairing:
             object.__setattr__(self, name, check.positive(name, getattr(self, name)))
         for name in ("history", "seq_window"):
             object.__setattr__(self, name, check.count(name, getattr(self, name)))
-        if self.history < 1:
-            raise ValueError(f"history: expected a count >= 1, got {self.history!r}")
+        config.check_bounds(self, PAIRING_BOUNDS)
         if not isinstance(self.announced_only, bool):
             raise ValueError(f"announced_only: expected true or false, got {self.announced_only!r}")
 
