@@ -58,7 +58,7 @@ _D = defaults.ESTIMATOR
 #: Services whose liveliness tokens are not sensors.
 
 
-#: The settings' ranges (seconds, and robot states for seq_window).
+#: The settings' ranges (seconds), beside the pairing's (fusion.PAIRING_BOUNDS).
 BOUNDS = {
     "heartbeat": (1e-2, 60.0),
     "snapshot_every": (0.1, 3600.0),
